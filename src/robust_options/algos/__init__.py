@@ -1,0 +1,3 @@
+"""Learning algorithms for robust options."""
+
+__all__: list[str] = []

@@ -1,0 +1,46 @@
+"""Multi-task environments obeying the contract of :mod:`robust_options.envs.core`."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from robust_options.envs.core import (
+    Adversary,
+    AdversaryContext,
+    ExternalAdversary,
+    FixedTaskAdversary,
+    MultiTaskEnv,
+    RandomAdversary,
+    SubtaskFunctions,
+    get_multitask_env,
+    parse_task,
+)
+from robust_options.envs.rooms import RoomsEnv
+
+__all__ = [
+    "ENV_IDS",
+    "Adversary",
+    "AdversaryContext",
+    "ExternalAdversary",
+    "FixedTaskAdversary",
+    "MultiTaskEnv",
+    "RandomAdversary",
+    "RoomsEnv",
+    "SubtaskFunctions",
+    "get_multitask_env",
+    "parse_task",
+    "register_envs",
+]
+
+# Env id -> entry point. Time limits live inside the envs (per subtask and per episode), so no
+# gymnasium TimeLimit is added: evaluation of long tasks lifts the episode cap with a kwarg.
+ENV_IDS: dict[str, str] = {
+    "RobustRooms-v0": "robust_options.envs.rooms:RoomsEnv",
+}
+
+
+def register_envs() -> None:
+    """Register every robust-options env with Gymnasium (idempotent)."""
+    for env_id, entry_point in ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point, disable_env_checker=False)

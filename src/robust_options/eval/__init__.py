@@ -1,0 +1,3 @@
+"""Evaluation of option sets against adversaries."""
+
+__all__: list[str] = []
