@@ -1,3 +1,5 @@
-"""Learning algorithms for robust options."""
+"""Learning algorithms for robust options, and the registry the CLI and benchmarks use."""
 
-__all__: list[str] = []
+from robust_options.algos.registry import ALGORITHMS, AlgorithmSpec, get_algorithm, register_algorithm
+
+__all__ = ["ALGORITHMS", "AlgorithmSpec", "get_algorithm", "register_algorithm"]

@@ -36,6 +36,8 @@ __all__ = [
 # gymnasium TimeLimit is added: evaluation of long tasks lifts the episode cap with a kwarg.
 ENV_IDS: dict[str, str] = {
     "RobustRooms-v0": "robust_options.envs.rooms:RoomsEnv",
+    "RobustGridRooms-v0": "robust_options.envs.finite:GridRoomsEnv",
+    "RobustF110-v0": "robust_options.envs.f110:F110Env",
 }
 
 

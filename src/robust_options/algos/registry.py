@@ -1,0 +1,91 @@
+"""Names under which algorithms are known to the CLI and the benchmarks.
+
+Each :class:`AlgorithmSpec` says how to build a model on an env, how to load a saved one, and the
+paper's hyperparameters per env id (``../shared/REFERENCE.md``), so ``robust-options train rooms
+--algo rosac`` and a benchmark script build exactly the same model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["ALGORITHMS", "AlgorithmSpec", "get_algorithm", "register_algorithm"]
+
+
+@dataclass(frozen=True)
+class AlgorithmSpec:
+    """How to build, load and configure one algorithm.
+
+    Attributes:
+        name: the CLI name (lower case).
+        description: one line for ``--help``.
+        make: ``make(env, *, seed, verbose, **hyperparameters) -> model`` with SB3's API
+            (``learn``, ``save``, ``predict``, ``num_timesteps``).
+        load: ``load(path, env=None) -> model``.
+        defaults: env id -> default hyperparameters for that env (``"*"``: any other env).
+    """
+
+    name: str
+    description: str
+    make: Callable[..., Any]
+    load: Callable[..., Any]
+    defaults: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+
+    def hyperparameters(self, env_id: str | None, **overrides: Any) -> dict[str, Any]:
+        """The defaults for ``env_id`` (or ``"*"``), updated with ``overrides``."""
+        base = self.defaults.get(env_id or "", self.defaults.get("*", {}))
+        return {**base, **overrides}
+
+
+ALGORITHMS: dict[str, AlgorithmSpec] = {}
+
+
+def register_algorithm(spec: AlgorithmSpec) -> AlgorithmSpec:
+    """Add ``spec`` to :data:`ALGORITHMS` (replacing one of the same name) and return it."""
+    ALGORITHMS[spec.name.lower()] = spec
+    return spec
+
+
+def get_algorithm(name: str) -> AlgorithmSpec:
+    """Look an algorithm up by name; ``ValueError`` naming the known ones if it is unknown."""
+    key = str(name).lower()
+    if key not in ALGORITHMS:
+        raise ValueError(f"algo: unknown algorithm {name!r}; known are {sorted(ALGORITHMS)}")
+    return ALGORITHMS[key]
+
+
+def _make_sac(env: Any, *, seed: int | None = None, verbose: int = 0, **kwargs: Any) -> Any:
+    from stable_baselines3 import SAC
+
+    return SAC("MultiInputPolicy", env, seed=seed, verbose=verbose, **kwargs)
+
+
+def _load_sac(path: str, env: Any = None) -> Any:
+    from stable_baselines3 import SAC
+
+    return SAC.load(path, env=env)
+
+
+# Plain SAC on the multi-task env (the subtask one-hot encoded by MultiInputPolicy): the paper's
+# settings for Rooms / F1/10th, with ROSAC's total batch (K subtasks x per-subtask batch).
+register_algorithm(
+    AlgorithmSpec(
+        name="sac",
+        description="Stable-Baselines3 SAC with MultiInputPolicy (one network, subtask one-hot): baseline",
+        make=_make_sac,
+        load=_load_sac,
+        defaults={
+            "RobustRooms-v0": dict(
+                learning_rate=1e-2, ent_coef=0.05, batch_size=300, learning_starts=10_000, tau=0.005,
+                gamma=0.99, policy_kwargs=dict(net_arch=[64, 64]),
+            ),
+            "RobustF110-v0": dict(
+                learning_rate=1e-3, ent_coef=0.06, batch_size=640, learning_starts=10_000, tau=0.005,
+                gamma=0.99, policy_kwargs=dict(net_arch=[128, 128]),
+            ),
+            "*": dict(learning_starts=1_000),
+        },
+    )
+)
