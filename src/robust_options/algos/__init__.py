@@ -1,5 +1,20 @@
 """Learning algorithms for robust options, and the registry the CLI and benchmarks use."""
 
+from robust_options.algos.buffers import MultiTaskBatch, MultiTaskReplayBuffer
+from robust_options.algos.policies import MultiTaskPolicy
 from robust_options.algos.registry import ALGORITHMS, AlgorithmSpec, get_algorithm, register_algorithm
+from robust_options.algos.rosac import PAPER_HYPERPARAMETERS, ROSAC, ROSAC_a, EpsilonGreedyAdversary
 
-__all__ = ["ALGORITHMS", "AlgorithmSpec", "get_algorithm", "register_algorithm"]
+__all__ = [
+    "ALGORITHMS",
+    "PAPER_HYPERPARAMETERS",
+    "ROSAC",
+    "AlgorithmSpec",
+    "EpsilonGreedyAdversary",
+    "MultiTaskBatch",
+    "MultiTaskPolicy",
+    "MultiTaskReplayBuffer",
+    "ROSAC_a",
+    "get_algorithm",
+    "register_algorithm",
+]

@@ -1,0 +1,456 @@
+"""ROSAC: Robust Option Soft Actor-Critic (paper, Algorithm 2), and its ablation ROSAC_a.
+
+ROSAC learns one option (an actor and twin critics) per subtask. It is SB3's ``SAC`` with two
+changes, both in one place each:
+
+* **The target** (:meth:`ROSAC.robust_target`, paper Section 4.2): for a step ``(s, a, s')`` used
+  to train subtask ``sigma``,
+  ``y = r + gamma * (1 - terminal) * next_v`` with ``next_v = V~(s', sigma)`` when the step did not
+  complete ``sigma``, and ``next_v = min over allowed sigma' of V~(s''_sigma', sigma')`` when it
+  did, where ``s''_sigma'`` is the post-jump state for candidate ``sigma'`` and
+  ``V~(o, k) = min_i Q_targ_i(o, a~; k) - alpha_k log pi_k(a~ | o)`` with ``a~ ~ pi_k(. | o)``.
+  Truncations bootstrap; crashes do not; the end of a fixed task bootstraps like any completion
+  (the game goes on).
+* **The exploration adversary** (:class:`EpsilonGreedyAdversary`): at a completion during
+  training, the next subtask is ``argmin V~`` over the allowed candidates with probability
+  ``1 - adversary_epsilon``, uniform otherwise. ``adversary_epsilon = 1`` is the paper's ROSAC_a.
+
+Every gradient step updates every subtask on its own ``batch_size`` rows (balanced sampling; see
+:mod:`robust_options.algos.buffers`), and where the env offers per-subtask functions (Rooms), each
+stored step trains every subtask (relabelling). Everything else (``learn``, callbacks, logger,
+``save``/``load``, ``progress_bar``) is SB3's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, ClassVar
+
+import numpy as np
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
+
+from robust_options.algos.buffers import MultiTaskBatch, MultiTaskReplayBuffer
+from robust_options.algos.policies import MultiTaskPolicy, check_multitask_spaces
+from robust_options.envs.core import Adversary, AdversaryContext
+
+__all__ = ["PAPER_HYPERPARAMETERS", "ROSAC", "ROSAC_a", "EpsilonGreedyAdversary", "PolicySnapshot"]
+
+# The paper's settings (../shared/REFERENCE.md) for the registered benchmarks; batch_size is per
+# subtask (F1/10th: the paper's 5 x 128; Rooms: 3 x 100, the paper's 300 in total).
+PAPER_HYPERPARAMETERS: dict[str, dict[str, Any]] = {
+    "RobustRooms-v0": dict(learning_rate=1e-2, ent_coef=0.05, batch_size=100, learning_starts=10_000, net_arch=[64, 64]),
+    "RobustF110-v0": dict(learning_rate=1e-3, ent_coef=0.06, batch_size=128, learning_starts=10_000,
+                          net_arch=[128, 128]),
+}
+# Other envs: SB3's SAC defaults.
+GENERIC_HYPERPARAMETERS: dict[str, Any] = dict(learning_rate=3e-4, ent_coef="auto", batch_size=256,
+                                               learning_starts=100, net_arch=[256, 256])
+
+
+def _env_id(env: Any) -> str | None:
+    """The registered id of ``env`` (a string, a Gymnasium env or a VecEnv), if it has one."""
+    if isinstance(env, str):
+        return env.split(":")[-1]
+    try:
+        spec = env.get_attr("spec", indices=[0])[0] if isinstance(env, VecEnv) else getattr(env, "spec", None)
+    except (AttributeError, IndexError):
+        spec = None
+    return None if spec is None else spec.id
+
+
+class PolicySnapshot:
+    """A CPU copy of a :class:`MultiTaskPolicy`'s values, picklable, for adversaries in subprocess envs."""
+
+    def __init__(self, policy: MultiTaskPolicy, ent_coef: th.Tensor) -> None:
+        params = policy._get_constructor_parameters()
+        self.policy = type(policy)(**params)
+        self.policy.load_state_dict({k: v.detach().cpu() for k, v in policy.state_dict().items()})
+        self.policy.set_training_mode(False)
+        self.ent_coef = ent_coef.detach().cpu().clone()
+
+    def candidate_values(self, candidate_observations: np.ndarray, generator: th.Generator) -> np.ndarray:
+        """``(K,)`` values of the candidates, as :meth:`MultiTaskPolicy.candidate_values`."""
+        return self.policy.candidate_values(candidate_observations, self.ent_coef, generator=generator)
+
+
+class _LiveValues:
+    """The training model's current values (same process: no copy)."""
+
+    def __init__(self, model: ROSAC) -> None:
+        self.model = model
+
+    def candidate_values(self, candidate_observations: np.ndarray, generator: th.Generator) -> np.ndarray:
+        return self.model.policy.candidate_values(candidate_observations, self.model.ent_coef_values(), generator)
+
+    def __getstate__(self):
+        raise TypeError("the live-value adversary holds the training model; use a PolicySnapshot to pickle")
+
+
+class EpsilonGreedyAdversary(Adversary):
+    """ROSAC's exploration adversary: ``argmin V~`` over allowed candidates w.p. ``1 - epsilon``, else uniform.
+
+    The sampled actions inside V~ draw their noise from a torch generator seeded from the env's own
+    generator, so the choices are deterministic given the env's seed, in-process or in a subprocess.
+
+    Args:
+        values: an object with ``candidate_values(candidates, generator) -> (K,)`` (a :class:`PolicySnapshot`).
+        epsilon: probability of a uniform choice, in ``[0, 1]``.
+    """
+
+    def __init__(self, values: Any, epsilon: float) -> None:
+        self.values = values
+        self.epsilon = _check_epsilon(epsilon)
+
+    def choose(self, context: AdversaryContext) -> int:
+        """Pick the next subtask; see the class docstring."""
+        allowed = np.flatnonzero(context.allowed)
+        if context.np_random.random() < self.epsilon:
+            return int(allowed[context.np_random.integers(len(allowed))])
+        if len(allowed) == 1:
+            return int(allowed[0])
+        generator = th.Generator().manual_seed(int(context.np_random.integers(2**63 - 1)))
+        values = np.asarray(self.values.candidate_values(context.candidate_observations, generator), dtype=np.float64)
+        values[~np.asarray(context.allowed, dtype=bool)] = np.inf
+        return int(np.argmin(values))
+
+    def __repr__(self) -> str:
+        return f"EpsilonGreedyAdversary(epsilon={self.epsilon})"
+
+
+def _check_epsilon(epsilon: float) -> float:
+    if isinstance(epsilon, bool) or not isinstance(epsilon, (int, float, np.floating)) or not 0.0 <= epsilon <= 1.0:
+        raise ValueError(f"adversary_epsilon must be a number in [0, 1], got {epsilon!r}")
+    return float(epsilon)
+
+
+class ROSAC(SAC):
+    """Robust Option SAC (paper, Algorithm 2) as an SB3 algorithm; see the module docstring.
+
+    Arguments are SAC's, with these differences:
+
+    Args:
+        policy: ``"MultiTaskPolicy"`` (or a subclass of :class:`MultiTaskPolicy`).
+        env: a multi-task env (``Dict(observation, subtask)`` observations; see
+            :mod:`robust_options.envs.core`), an env id, or a VecEnv of them.
+        learning_rate, batch_size, learning_starts, ent_coef: ``None`` takes the paper's value for
+            the registered benchmark envs (:data:`PAPER_HYPERPARAMETERS`), else SB3's SAC default.
+            ``batch_size`` is **per subtask**: a gradient step uses ``K * batch_size`` rows.
+            ``ent_coef`` may be a float, ``"auto"``/``"auto_<init>"`` (tuned per subtask, towards
+            ``target_entropy``), or a sequence of K floats.
+        adversary_epsilon: exploration of the training adversary (0.15; 1.0 is ROSAC_a).
+        relabel: ``"auto"`` (on where the env offers ``subtask_functions``), ``True`` or ``False``.
+        adversary_sync_freq: with envs in other processes (``SubprocVecEnv``), the adversary uses a
+            snapshot of the values, refreshed every this many env steps.
+        policy_kwargs: ``net_arch`` defaults to the paper's hidden sizes for the env.
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MultiTaskPolicy": MultiTaskPolicy}
+    policy: MultiTaskPolicy
+    replay_buffer: MultiTaskReplayBuffer
+
+    def __init__(
+        self,
+        policy: str | type[MultiTaskPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule | None = None,
+        buffer_size: int = 1_000_000,
+        learning_starts: int | None = None,
+        batch_size: int | None = None,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: Any = None,
+        replay_buffer_class: type[MultiTaskReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        ent_coef: str | float | Sequence[float] | None = None,
+        target_update_interval: int = 1,
+        target_entropy: str | float = "auto",
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        use_sde_at_warmup: bool = False,
+        adversary_epsilon: float = 0.15,
+        relabel: bool | str = "auto",
+        adversary_sync_freq: int = 1_000,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        if use_sde or use_sde_at_warmup:
+            raise ValueError("use_sde: ROSAC does not support gSDE exploration")
+        if optimize_memory_usage:
+            raise ValueError("optimize_memory_usage is not supported by ROSAC's replay buffer")
+        if n_steps != 1:
+            raise ValueError(f"n_steps must be 1 (ROSAC's target is one-step), got {n_steps}")
+        if relabel not in ("auto", True, False):
+            raise ValueError(f"relabel must be 'auto', True or False, got {relabel!r}")
+        if not isinstance(adversary_sync_freq, (int, np.integer)) or adversary_sync_freq < 1:
+            raise ValueError(f"adversary_sync_freq must be a positive integer, got {adversary_sync_freq!r}")
+        self.adversary_epsilon = _check_epsilon(adversary_epsilon)
+        self.relabel = relabel
+        self.adversary_sync_freq = int(adversary_sync_freq)
+
+        defaults = PAPER_HYPERPARAMETERS.get(_env_id(env) or "", GENERIC_HYPERPARAMETERS)
+        policy_kwargs = dict(policy_kwargs or {})
+        policy_kwargs.setdefault("net_arch", list(defaults["net_arch"]))
+        replay_buffer_class = replay_buffer_class or MultiTaskReplayBuffer
+        if not (isinstance(replay_buffer_class, type) and issubclass(replay_buffer_class, MultiTaskReplayBuffer)):
+            raise ValueError("replay_buffer_class must be MultiTaskReplayBuffer or a subclass of it")
+
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate=defaults["learning_rate"] if learning_rate is None else learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=defaults["learning_starts"] if learning_starts is None else learning_starts,
+            batch_size=defaults["batch_size"] if batch_size is None else batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            ent_coef=defaults["ent_coef"] if ent_coef is None else ent_coef,  # type: ignore[arg-type]
+            target_update_interval=target_update_interval,
+            target_entropy=target_entropy,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        if not isinstance(self.batch_size, (int, np.integer)) or self.batch_size < 1:
+            raise ValueError(f"batch_size must be a positive integer (rows per subtask), got {self.batch_size!r}")
+        self._exploration_adversary: EpsilonGreedyAdversary | None = None
+        self._adversary_is_snapshot = False
+        self._last_adversary_sync = 0
+        if self.env is not None:
+            self._read_env_structure(self.env)
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ env structure
+    def _read_env_structure(self, env: VecEnv) -> None:
+        """Take K, subtask names, successors and the relabelling functions from the env."""
+        check_multitask_spaces(self.observation_space, self.action_space)
+        if self._vec_normalize_env is not None:
+            raise ValueError("env: ROSAC does not support VecNormalize (candidate observations are unnormalised)")
+        try:
+            self.subtask_names = tuple(env.get_attr("subtasks", indices=[0])[0])
+            self.successors = np.asarray(env.get_attr("successors", indices=[0])[0], dtype=bool)
+            functions = env.get_attr("subtask_functions", indices=[0])[0]
+        except AttributeError as error:
+            raise ValueError(
+                "env: ROSAC needs an env obeying the multi-task contract (subtasks, successors, "
+                "subtask_functions attributes; see robust_options.envs.core)"
+            ) from error
+        if self.relabel is True and functions is None:
+            raise ValueError("relabel=True, but the env offers no subtask_functions to relabel with")
+        self.subtask_functions = functions if self.relabel in ("auto", True) else None
+        self.replay_buffer_kwargs = {
+            **self.replay_buffer_kwargs,
+            "successors": self.successors,
+            "subtask_functions": self.subtask_functions,
+        }
+
+    @property
+    def num_subtasks(self) -> int:
+        """K, the number of subtasks (options)."""
+        return int(self.observation_space["subtask"].n)
+
+    def _setup_model(self) -> None:
+        self.subtask_names = tuple(self.subtask_names)  # a saved model stores it as a list
+        OffPolicyAlgorithm._setup_model(self)
+        self._create_aliases()
+        self.batch_norm_stats, self.batch_norm_stats_target = [], []
+        if self.target_entropy == "auto":
+            self.target_entropy = float(-np.prod(self.action_space.shape))
+        else:
+            self.target_entropy = float(self.target_entropy)
+        k = self.num_subtasks
+        self.log_ent_coef = None
+        self.ent_coef_optimizer = None
+        if isinstance(self.ent_coef, str):
+            if not self.ent_coef.startswith("auto"):
+                raise ValueError(f"ent_coef must be a float, 'auto', 'auto_<init>' or K floats, got {self.ent_coef!r}")
+            init = float(self.ent_coef.split("_")[1]) if "_" in self.ent_coef else 1.0
+            if init <= 0:
+                raise ValueError(f"the initial value of ent_coef must be positive, got {init}")
+            self.log_ent_coef = th.full((k,), float(np.log(init)), device=self.device).requires_grad_(True)
+            self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1))
+        else:
+            values = np.broadcast_to(np.asarray(self.ent_coef, dtype=np.float64), (k,)) if np.ndim(self.ent_coef) == 0 \
+                else np.asarray(self.ent_coef, dtype=np.float64)
+            if values.shape != (k,) or not np.all(np.isfinite(values)) or np.any(values < 0):
+                raise ValueError(f"ent_coef must be a non-negative float or {k} of them, got {self.ent_coef!r}")
+            self.ent_coef_tensor = th.as_tensor(values.copy(), dtype=th.float32, device=self.device)
+        self._completion_counts = np.zeros(k, dtype=np.int64)
+        self._choice_counts = np.zeros(k, dtype=np.int64)
+
+    def ent_coef_values(self) -> th.Tensor:
+        """The current entropy coefficient of each subtask, ``(K,)`` (no gradient)."""
+        if self.log_ent_coef is not None:
+            return self.log_ent_coef.detach().exp()
+        return self.ent_coef_tensor
+
+    # ------------------------------------------------------------------ the target
+    def robust_target(self, batch: MultiTaskBatch, ent_coef: th.Tensor) -> th.Tensor:
+        """ROSAC's critic target ``(K, B)`` (paper Section 4.2); see the module docstring."""
+        with th.no_grad():
+            policy = self.policy
+            next_v = policy.soft_value(policy.features(batch.next_observations), ent_coef)  # (K, B)
+            if batch.completed_index.numel():
+                # Candidate k of every completing row goes through subtask k's networks: (K, M, d).
+                candidates = policy.features(batch.candidate_observations).transpose(0, 1)
+                candidate_v = policy.soft_value(candidates, ent_coef)
+                candidate_v = candidate_v.masked_fill(~batch.candidate_allowed.T, float("inf"))
+                next_v = next_v.reshape(-1).index_copy(0, batch.completed_index, candidate_v.min(dim=0).values)
+                next_v = next_v.view_as(batch.rewards)
+            return batch.rewards + self.gamma * (1.0 - batch.terminals) * next_v
+
+    # ------------------------------------------------------------------ training
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        """``gradient_steps`` updates of every subtask's critics, actor (and entropy coefficient)."""
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers.append(self.ent_coef_optimizer)
+        self._update_learning_rate(optimizers)
+
+        stats: dict[str, list[th.Tensor]] = {"critic_loss": [], "actor_loss": [], "ent_coef": [], "ent_coef_loss": []}
+        critic_params = list(self.critic.parameters())
+        for gradient_step in range(gradient_steps):
+            batch = self.replay_buffer.sample_subtasks(batch_size)
+            weights = batch.weights
+            features = self.policy.features(batch.observations)
+            actions_pi, log_prob = self.actor.action_log_prob(features)
+
+            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+                ent_coef = self.log_ent_coef.detach().exp()
+                per_subtask = -(self.log_ent_coef.view(-1, 1) * (log_prob + self.target_entropy).detach()).mean(1)
+                ent_coef_loss = (per_subtask * weights).sum()
+                self.ent_coef_optimizer.zero_grad()
+                ent_coef_loss.backward()
+                self.ent_coef_optimizer.step()
+                stats["ent_coef_loss"].append(per_subtask.detach())
+            else:
+                ent_coef = self.ent_coef_tensor
+            stats["ent_coef"].append(ent_coef)
+
+            target = self.robust_target(batch, ent_coef)
+            q_values = self.critic(features, batch.actions)  # (n_critics, K, B)
+            critic_per_subtask = 0.5 * (q_values - target.unsqueeze(0)).pow(2).mean(dim=2).sum(dim=0)
+            self.critic.optimizer.zero_grad()
+            (critic_per_subtask * weights).sum().backward()
+            self.critic.optimizer.step()
+            stats["critic_loss"].append(critic_per_subtask.detach())
+
+            # The actor's loss needs no gradient with respect to the critic's weights.
+            for param in critic_params:
+                param.requires_grad_(False)
+            q_pi = self.critic(features, actions_pi).min(dim=0).values
+            actor_per_subtask = (ent_coef.view(-1, 1) * log_prob - q_pi).mean(dim=1)
+            self.actor.optimizer.zero_grad()
+            (actor_per_subtask * weights).sum().backward()
+            self.actor.optimizer.step()
+            for param in critic_params:
+                param.requires_grad_(True)
+            stats["actor_loss"].append(actor_per_subtask.detach())
+
+            if gradient_step % self.target_update_interval == 0:
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+
+        self._n_updates += gradient_steps
+        self._log_train_stats(stats)
+
+    def _log_train_stats(self, stats: dict[str, list[th.Tensor]]) -> None:
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for key, values in stats.items():
+            if not values:
+                continue
+            per_subtask = th.stack(values).mean(dim=0).cpu().numpy()
+            self.logger.record(f"train/{key}", float(per_subtask.mean()))
+            for name, value in zip(self.subtask_names, per_subtask):
+                self.logger.record(f"train/{key}/{name}", float(value))
+        for name, completions, choices in zip(self.subtask_names, self._completion_counts, self._choice_counts):
+            self.logger.record(f"rollout/completions/{name}", int(completions))
+            self.logger.record(f"rollout/adversary_choices/{name}", int(choices))
+
+    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
+        super()._update_info_buffer(infos, dones)
+        for info in infos:
+            if info.get("subtask_completed"):
+                self._completion_counts[info["completed_subtask"]] += 1
+                if info.get("next_subtask") is not None:
+                    self._choice_counts[info["next_subtask"]] += 1
+
+    # ------------------------------------------------------------------ the exploration adversary
+    def exploration_adversary(self, snapshot: bool = False) -> EpsilonGreedyAdversary:
+        """The epsilon-greedy adversary on the current values (a picklable snapshot if ``snapshot``)."""
+        values = PolicySnapshot(self.policy, self.ent_coef_values()) if snapshot else _LiveValues(self)
+        return EpsilonGreedyAdversary(values, self.adversary_epsilon)
+
+    def _install_adversary(self) -> None:
+        assert self.env is not None
+        base = self.env
+        while isinstance(base, VecEnvWrapper):
+            base = base.venv
+        self._adversary_is_snapshot = not isinstance(base, DummyVecEnv)
+        self._exploration_adversary = self.exploration_adversary(snapshot=self._adversary_is_snapshot)
+        self.env.env_method("set_adversary", self._exploration_adversary)
+        self._last_adversary_sync = self.num_timesteps
+
+    def _setup_learn(self, *args: Any, **kwargs: Any):
+        total_timesteps, callback = super()._setup_learn(*args, **kwargs)
+        self._install_adversary()
+        return total_timesteps, callback
+
+    def _on_step(self) -> None:
+        super()._on_step()
+        if self._adversary_is_snapshot and self.num_timesteps - self._last_adversary_sync >= self.adversary_sync_freq:
+            self._install_adversary()
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """Replace the training env (same spaces), re-reading its multi-task structure."""
+        super().set_env(env, force_reset=force_reset)
+        self._read_env_structure(self.env)  # type: ignore[arg-type]
+        self.replay_buffer.successors = self.successors
+        self.replay_buffer.subtask_functions = self.subtask_functions
+
+    # ------------------------------------------------------------------ SB3 plumbing
+    def learn(self, total_timesteps: int, callback=None, log_interval: int = 4, tb_log_name: str = "ROSAC",
+              reset_num_timesteps: bool = True, progress_bar: bool = False):
+        """Train for ``total_timesteps`` env steps (SB3's ``learn``)."""
+        return super().learn(total_timesteps=total_timesteps, callback=callback, log_interval=log_interval,
+                             tb_log_name=tb_log_name, reset_num_timesteps=reset_num_timesteps,
+                             progress_bar=progress_bar)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_exploration_adversary"]
+
+
+class ROSAC_a(ROSAC):  # noqa: N801 - the paper's name for the ablation
+    """The paper's ablation ROSAC_a: ROSAC with a uniformly random training adversary (``adversary_epsilon=1``).
+
+    The critic target still takes the minimum over next subtasks.
+    """
+
+    def __init__(self, policy: str | type[MultiTaskPolicy], env: GymEnv | str | None,
+                 adversary_epsilon: float = 1.0, **kwargs: Any) -> None:
+        super().__init__(policy, env, adversary_epsilon=adversary_epsilon, **kwargs)
+
