@@ -89,3 +89,37 @@ register_algorithm(
         },
     )
 )
+
+
+def _make_rosac(cls_name: str):
+    def make(env: Any, *, seed: int | None = None, verbose: int = 0, **kwargs: Any) -> Any:
+        from robust_options.algos import rosac
+
+        return getattr(rosac, cls_name)("MultiTaskPolicy", env, seed=seed, verbose=verbose, **kwargs)
+
+    def load(path: str, env: Any = None) -> Any:
+        from robust_options.algos import rosac
+
+        return getattr(rosac, cls_name).load(path, env=env)
+
+    return make, load
+
+
+# ROSAC resolves the paper's per-env defaults itself (robust_options.algos.rosac.PAPER_HYPERPARAMETERS).
+register_algorithm(
+    AlgorithmSpec(
+        name="rosac",
+        description="Robust Option SAC (paper Algorithm 2): min over next subtasks in the target, "
+        "epsilon-greedy adversary (0.15)",
+        make=_make_rosac("ROSAC")[0],
+        load=_make_rosac("ROSAC")[1],
+    )
+)
+register_algorithm(
+    AlgorithmSpec(
+        name="rosac_a",
+        description="ROSAC_a ablation: ROSAC with a uniformly random training adversary (epsilon = 1)",
+        make=_make_rosac("ROSAC_a")[0],
+        load=_make_rosac("ROSAC_a")[1],
+    )
+)

@@ -313,14 +313,19 @@ class ROSAC(SAC):
         """ROSAC's critic target ``(K, B)`` (paper Section 4.2); see the module docstring."""
         with th.no_grad():
             policy = self.policy
-            next_v = policy.soft_value(policy.features(batch.next_observations), ent_coef)  # (K, B)
+            features = policy.features(batch.next_observations)  # (K, B, d)
+            b = features.shape[1]
             if batch.completed_index.numel():
-                # Candidate k of every completing row goes through subtask k's networks: (K, M, d).
+                # Candidate k of every completing row goes through subtask k's networks, in the same
+                # pass as the next states: (K, B + M, d).
                 candidates = policy.features(batch.candidate_observations).transpose(0, 1)
-                candidate_v = policy.soft_value(candidates, ent_coef)
+                values = policy.soft_value(th.cat([features, candidates], dim=1), ent_coef)
+                next_v, candidate_v = values[:, :b], values[:, b:]
                 candidate_v = candidate_v.masked_fill(~batch.candidate_allowed.T, float("inf"))
                 next_v = next_v.reshape(-1).index_copy(0, batch.completed_index, candidate_v.min(dim=0).values)
                 next_v = next_v.view_as(batch.rewards)
+            else:
+                next_v = policy.soft_value(features, ent_coef)
             return batch.rewards + self.gamma * (1.0 - batch.terminals) * next_v
 
     # ------------------------------------------------------------------ training

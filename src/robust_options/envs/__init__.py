@@ -15,6 +15,7 @@ from robust_options.envs.core import (
     get_multitask_env,
     parse_task,
 )
+from robust_options.envs.game import StagewiseGame
 from robust_options.envs.rooms import RoomsEnv
 
 __all__ = [
@@ -26,6 +27,7 @@ __all__ = [
     "MultiTaskEnv",
     "RandomAdversary",
     "RoomsEnv",
+    "StagewiseGame",
     "SubtaskFunctions",
     "get_multitask_env",
     "parse_task",

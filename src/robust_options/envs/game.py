@@ -1,0 +1,383 @@
+"""The stagewise zero-sum Markov game G of a multi-task env, as a PettingZoo AEC environment.
+
+The paper (Section 3) reduces robust subtask learning to a two-agent zero-sum game
+``G = (S x Sigma, A_1, A_2, P, R, gamma_bar, eta_bar)``. Its states split into ``S_1`` (the current
+subtask is not complete: agent 1, the options, acts and the multi-task env takes a step) and ``S_2``
+(a final state of the current subtask was reached: agent 2, the adversary, picks the next subtask
+and the state jumps). :class:`StagewiseGame` plays G on any env obeying the multi-task contract of
+:mod:`robust_options.envs.core`.
+
+Agents (``possible_agents``): ``"options"`` and ``"adversary"``.
+
+Turn order follows the game, not a cycle: the options act until a step completes a subtask; then
+the adversary acts once (the jump, no env step); then the options again. A game starts with the
+options.
+
+Spaces:
+
+* ``"options"``: the env's action space; observation = the env's ``Dict(observation, subtask)``.
+  During the adversary's turn it is the observation of the final state, still in the completed
+  subtask; after the adversary's move, the observation after the jump into the chosen subtask.
+* ``"adversary"``: ``Discrete(K)`` (the next subtask); observation =
+  ``Dict(completed_subtask=Discrete(K), candidate_observations=<(K, *obs_shape) space>,
+  action_mask=Box(0, 1, (K,), int8))``. ``candidate_observations[k]`` is the options' observation
+  after the jump into subtask ``k``; it is a ``Box`` (or ``MultiDiscrete``, ``MultiBinary``)
+  matching the env's inner observation space. ``action_mask`` marks the subtasks allowed next.
+  Outside its turn the adversary observes a blank observation: ``completed_subtask = 0``,
+  candidates at the space's zero point (zero clipped into a ``Box``, ``start`` of a
+  ``MultiDiscrete``) and an all-zero mask, the PettingZoo sign for "no legal move now".
+
+Rewards are zero-sum: an options' step with env reward ``r`` gives ``r`` to the options and ``-r``
+to the adversary; the adversary's move gives 0 to both (``R_bar`` is 0 on ``S_2``). ``last()``
+reports each agent's reward accumulated since its previous turn, as PettingZoo requires.
+
+Discount: ``infos[agent]["discount"]`` is ``gamma_bar`` of the step just taken, for both agents:
+the env's ``gamma`` after an options' step, ``1.0`` after the adversary's move (a change of
+subtask is not a step of the multi-task MDP), and ``1.0`` after ``reset`` (no step taken yet).
+The options' ``infos`` also carry the wrapped env's info of the step (after the adversary's move,
+the info returned by ``choose_next_subtask``).
+
+Termination and truncation of the env (a crash, a completed task, a time limit) end the game for
+both agents; each then takes its final ``step(None)`` (options first), after which ``agents`` is
+empty. A completion that coincides with a truncation ends the game without the adversary's move;
+the options' info still carries every candidate observation.
+
+``reset(seed=..., options=...)`` seeds the wrapped env (the only source of randomness) and forwards
+``initial_state``, ``initial_subtask`` and ``max_subtasks`` to it. A ``task`` is rejected with
+``ValueError``: in the game the adversary agent picks every next subtask (play it by the task to
+follow one). Other keys are ignored with a warning.
+
+The game installs :class:`~robust_options.envs.core.ExternalAdversary` on the wrapped env, so the
+env stops at every completion until :meth:`MultiTaskEnv.choose_next_subtask` is called. Gymnasium
+wrappers around the env may change actions but not observations (the observation after a jump
+comes from the unwrapped env).
+
+Conversions: :func:`parallel_env` applies PettingZoo's ``turn_based_aec_to_parallel`` (each
+parallel step steps the agent whose turn it is; the other agent's action is ignored and the active
+agent is named in ``infos[agent]["active_agent"]``). ``aec_to_parallel`` does not apply: the turns
+are not a cycle, so ``metadata["is_parallelizable"]`` is False.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import AECEnv, ParallelEnv
+from pettingzoo.utils import wrappers
+from pettingzoo.utils.conversions import turn_based_aec_to_parallel
+
+from robust_options.envs.core import ExternalAdversary, MultiTaskEnv, get_multitask_env
+
+__all__ = ["ADVERSARY", "OPTIONS", "StagewiseGame", "env", "parallel_env", "raw_env"]
+
+OPTIONS = "options"
+ADVERSARY = "adversary"
+
+# reset() options that mean the same in the game as in the wrapped env.
+_FORWARDED_RESET_OPTIONS = ("initial_state", "initial_subtask", "max_subtasks")
+
+
+def candidate_observation_space(space: spaces.Space, num_subtasks: int) -> spaces.Space:
+    """The space of ``(K, *space.shape)`` stacks of observations from ``space`` (one per subtask)."""
+    k = int(num_subtasks)
+    if isinstance(space, spaces.Box):
+        shape = (k, *space.shape)
+        return spaces.Box(np.broadcast_to(space.low, shape), np.broadcast_to(space.high, shape), dtype=space.dtype)
+    if isinstance(space, spaces.Discrete):
+        return spaces.MultiDiscrete(np.full(k, space.n), dtype=space.dtype, start=np.full(k, space.start))
+    if isinstance(space, spaces.MultiDiscrete):
+        shape = (k, *space.shape)
+        return spaces.MultiDiscrete(
+            np.broadcast_to(space.nvec, shape), dtype=space.dtype, start=np.broadcast_to(space.start, shape)
+        )
+    if isinstance(space, spaces.MultiBinary):
+        return spaces.MultiBinary((k, *space.shape))
+    raise TypeError(
+        "the env's inner observation space must be a Box, Discrete, MultiDiscrete or MultiBinary for the "
+        f"adversary's candidate observations, got {type(space).__name__}"
+    )
+
+
+def _blank(space: spaces.Space) -> np.ndarray:
+    """The zero point of a candidate space: zero clipped into a Box, ``start`` of a MultiDiscrete."""
+    if isinstance(space, spaces.Box):
+        return np.clip(np.zeros(space.shape), space.low, space.high).astype(space.dtype)
+    if isinstance(space, spaces.MultiDiscrete):
+        return np.array(space.start, dtype=space.dtype)
+    return np.zeros(space.shape, dtype=space.dtype)
+
+
+class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
+    """The stagewise zero-sum game G of a multi-task env; see the module docstring.
+
+    Args:
+        env: an env obeying the multi-task contract (possibly under Gymnasium wrappers), or an env
+            id for ``gymnasium.make``.
+        render_mode: passed to ``gymnasium.make`` with an env id; with an instance it must be
+            ``None`` or the instance's own render mode.
+        **env_kwargs: keyword arguments for ``gymnasium.make`` (only with an env id).
+    """
+
+    possible_agents = [OPTIONS, ADVERSARY]
+
+    def __init__(self, env: gym.Env | str, *, render_mode: str | None = None, **env_kwargs: Any) -> None:
+        super().__init__()
+        if isinstance(env, str):
+            env = gym.make(env, render_mode=render_mode, **env_kwargs)
+        elif isinstance(env, gym.Env):
+            if env_kwargs:
+                raise TypeError(
+                    f"env_kwargs {sorted(env_kwargs)} are only accepted with an env id, not with an env instance"
+                )
+            if render_mode is not None and render_mode != env.render_mode:
+                raise ValueError(
+                    f"render_mode={render_mode!r} differs from the env instance's render_mode {env.render_mode!r}"
+                )
+        else:
+            raise TypeError(f"env must be a gymnasium.Env or an env id string, got {type(env).__name__}")
+        multitask = get_multitask_env(env)
+        if env.observation_space != multitask.observation_space:
+            raise ValueError(
+                "env: Gymnasium wrappers that change observations are not supported (the observation after "
+                "the adversary's move comes from the unwrapped env)"
+            )
+        self.env = env
+        self._multitask: MultiTaskEnv = multitask
+        multitask.set_adversary(ExternalAdversary())
+        self.render_mode = env.render_mode
+        self.metadata = {
+            "name": "robust_stagewise_game_v0",
+            "render_modes": list(env.metadata.get("render_modes", [])),
+            "render_fps": env.metadata.get("render_fps"),
+            "is_parallelizable": False,
+        }
+        self.possible_agents = list(StagewiseGame.possible_agents)
+        k = multitask.num_subtasks
+        candidates = candidate_observation_space(multitask.observation_space["observation"], k)
+        self.observation_spaces = {
+            OPTIONS: multitask.observation_space,
+            ADVERSARY: spaces.Dict(
+                {
+                    "completed_subtask": spaces.Discrete(k),
+                    "candidate_observations": candidates,
+                    "action_mask": spaces.Box(0, 1, shape=(k,), dtype=np.int8),
+                }
+            ),
+        }
+        self.action_spaces = {OPTIONS: env.action_space, ADVERSARY: spaces.Discrete(k)}
+
+        # Episode state; reset() fills it in.
+        self.agents: list[str] = []
+        self.rewards: dict[str, float] = {}
+        self._cumulative_rewards: dict[str, float] = {}
+        self.terminations: dict[str, bool] = {}
+        self.truncations: dict[str, bool] = {}
+        self.infos: dict[str, dict[str, Any]] = {}
+        self.agent_selection = OPTIONS
+        self._has_reset = False
+        self._options_observation: dict[str, Any] | None = None
+        # (completed subtask, int8 mask, candidate observations) while the adversary is to move.
+        self._adversary_turn: tuple[int, np.ndarray, np.ndarray] | None = None
+
+    # ---------------------------------------------------------------- structure
+    @property
+    def multitask_env(self) -> MultiTaskEnv:
+        """The unwrapped multi-task env the game is played on."""
+        return self._multitask
+
+    @property
+    def subtasks(self) -> tuple[str, ...]:
+        """The subtask names, in index order (the adversary's actions)."""
+        return self._multitask.subtasks
+
+    @property
+    def gamma(self) -> float:
+        """The discount of an options' step (the adversary's move is not discounted)."""
+        return self._multitask.gamma
+
+    def observation_space(self, agent: str) -> spaces.Space:
+        """The observation space of ``agent`` (the same object on every call)."""
+        return self.observation_spaces[self._check_agent(agent)]
+
+    def action_space(self, agent: str) -> spaces.Space:
+        """The action space of ``agent`` (the same object on every call)."""
+        return self.action_spaces[self._check_agent(agent)]
+
+    def _check_agent(self, agent: Any) -> str:
+        if agent not in self.possible_agents:
+            raise ValueError(f"agent must be one of {self.possible_agents}, got {agent!r}")
+        return agent
+
+    # ---------------------------------------------------------------- PettingZoo API
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> None:
+        """Start a game: reset the wrapped env (seeded by ``seed``); the options move first.
+
+        ``options`` may hold ``initial_state``, ``initial_subtask`` and ``max_subtasks`` (forwarded
+        to the env); ``task`` raises ``ValueError``; other keys are ignored with a warning.
+        """
+        forwarded = self._forwarded_options(options)
+        if not isinstance(self._multitask.adversary, ExternalAdversary):
+            self._multitask.set_adversary(ExternalAdversary())  # someone replaced it since
+        observation, info = self.env.reset(seed=seed, options=forwarded)
+        self._options_observation = observation
+        self._adversary_turn = None
+        self.agents = list(self.possible_agents)
+        self.rewards = dict.fromkeys(self.agents, 0.0)
+        self._cumulative_rewards = dict.fromkeys(self.agents, 0.0)
+        self.terminations = dict.fromkeys(self.agents, False)
+        self.truncations = dict.fromkeys(self.agents, False)
+        self.infos = {OPTIONS: {**info, "discount": 1.0}, ADVERSARY: {"discount": 1.0}}
+        self.agent_selection = OPTIONS
+        self._skip_agent_selection = None
+        self._has_reset = True
+
+    def _forwarded_options(self, options: dict[str, Any] | None) -> dict[str, Any]:
+        if options is None:
+            return {}
+        if not isinstance(options, dict):
+            raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
+        if options.get("task") is not None:
+            raise ValueError(
+                "options: 'task' is not accepted by the stagewise game, where the adversary agent picks every "
+                "next subtask; to follow a fixed task, play the adversary agent by it (with initial_subtask set "
+                "to its first subtask and max_subtasks to its length), or use the single-agent env"
+            )
+        ignored = sorted(set(options) - {"task", *_FORWARDED_RESET_OPTIONS})
+        if ignored:
+            warnings.warn(
+                f"StagewiseGame.reset: options {ignored} are ignored; the game forwards only "
+                f"{list(_FORWARDED_RESET_OPTIONS)} to the env",
+                UserWarning,
+                stacklevel=3,
+            )
+        return {key: options[key] for key in _FORWARDED_RESET_OPTIONS if options.get(key) is not None}
+
+    def observe(self, agent: str) -> dict[str, Any]:
+        """The current observation of ``agent`` (see the module docstring for both agents)."""
+        agent = self._check_agent(agent)
+        if not self._has_reset:
+            raise RuntimeError("call reset() before observe()")
+        if agent == OPTIONS:
+            return dict(self._options_observation)
+        space = self.observation_spaces[ADVERSARY]
+        if self._adversary_turn is None:
+            k = self._multitask.num_subtasks
+            return {
+                "completed_subtask": np.int64(0),
+                "candidate_observations": _blank(space["candidate_observations"]),
+                "action_mask": np.zeros(k, dtype=np.int8),
+            }
+        completed, mask, candidates = self._adversary_turn
+        return {
+            "completed_subtask": np.int64(completed),
+            "candidate_observations": candidates.copy(),
+            "action_mask": mask.copy(),
+        }
+
+    def step(self, action: Any) -> None:
+        """Play ``action`` for ``agent_selection``: an env step (options) or the next subtask (adversary).
+
+        A terminated or truncated agent must pass ``None`` (its final step).
+        """
+        if not self._has_reset:
+            raise RuntimeError("call reset() before step()")
+        if not self.agents:
+            raise RuntimeError("the game is over (every agent took its final step): call reset() first")
+        agent = self.agent_selection
+        if self.terminations[agent] or self.truncations[agent]:
+            self._was_dead_step(action)
+            return
+        if action is None:
+            raise ValueError(
+                f"action for {agent!r} is None, which PettingZoo allows only for a terminated or truncated agent"
+            )
+        if agent == OPTIONS:
+            self._options_step(action)
+        else:
+            self._adversary_step(action)
+        self._accumulate_rewards()
+
+    def _options_step(self, action: Any) -> None:
+        # The env validates the action before changing anything, so a bad one leaves the game intact.
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        self._cumulative_rewards[OPTIONS] = 0.0
+        self.rewards = {OPTIONS: reward, ADVERSARY: -reward}
+        self._options_observation = observation
+        self.infos = {OPTIONS: {**info, "discount": self.gamma}, ADVERSARY: {"discount": self.gamma}}
+        if terminated or truncated:
+            self.terminations = dict.fromkeys(self.agents, bool(terminated))
+            self.truncations = dict.fromkeys(self.agents, bool(truncated))
+            self._adversary_turn = None
+            self.agent_selection = OPTIONS  # dead steps: options first, then adversary
+        elif self._multitask.awaiting_adversary:
+            space = self.observation_spaces[ADVERSARY]["candidate_observations"]
+            self._adversary_turn = (
+                int(info["completed_subtask"]),
+                np.asarray(info["allowed_next_subtasks"], dtype=np.int8),
+                np.asarray(info["candidate_observations"], dtype=space.dtype),
+            )
+            self.agent_selection = ADVERSARY
+
+    def _adversary_step(self, action: Any) -> None:
+        subtask = self._check_adversary_action(action)
+        observation, info = self._multitask.choose_next_subtask(subtask)
+        self._cumulative_rewards[ADVERSARY] = 0.0
+        self.rewards = dict.fromkeys(self.agents, 0.0)
+        self._options_observation = observation
+        self.infos = {OPTIONS: {**info, "discount": 1.0}, ADVERSARY: {"discount": 1.0}}
+        self._adversary_turn = None
+        self.agent_selection = OPTIONS
+
+    def _check_adversary_action(self, action: Any) -> int:
+        completed, mask, _ = self._adversary_turn
+        allowed = np.flatnonzero(mask).tolist()
+        array = np.asarray(action)
+        if array.size != 1 or not np.issubdtype(array.dtype, np.integer):
+            raise TypeError(f"adversary action must be an integer subtask index, got {action!r}")
+        subtask = int(array.reshape(()))
+        k = self._multitask.num_subtasks
+        if not 0 <= subtask < k:
+            raise ValueError(f"adversary action {subtask} is out of range [0, {k}); allowed next subtasks: {allowed}")
+        if not mask[subtask]:
+            names = self.subtasks
+            raise ValueError(
+                f"adversary action {subtask} ({names[subtask]!r}) is masked: it may not follow "
+                f"{names[completed]!r}; allowed next subtasks (action_mask): {allowed}"
+            )
+        return subtask
+
+    def render(self) -> np.ndarray | None:
+        """Render the wrapped env in its ``render_mode`` (during the adversary's turn: the final state)."""
+        return self.env.render()
+
+    def close(self) -> None:
+        """Close the wrapped env (and its window, if any)."""
+        self.env.close()
+
+
+def raw_env(env_id: gym.Env | str, **kwargs: Any) -> StagewiseGame:
+    """The stagewise game of ``env_id`` (an env id or instance), without PettingZoo wrappers."""
+    return StagewiseGame(env_id, **kwargs)
+
+
+def env(env_id: gym.Env | str, **kwargs: Any) -> AECEnv:
+    """The stagewise game of ``env_id`` under PettingZoo's ``OrderEnforcingWrapper``.
+
+    PettingZoo's other default wrappers do not fit: ``AssertOutOfBounds`` and ``ClipOutOfBounds``
+    need every agent to have a Discrete (resp. Box) action space, and ``TerminateIllegal`` would turn
+    a masked adversary move into a loss, where the game raises ``ValueError`` instead.
+    """
+    return wrappers.OrderEnforcingWrapper(raw_env(env_id, **kwargs))
+
+
+def parallel_env(env_id: gym.Env | str, **kwargs: Any) -> ParallelEnv:
+    """The game as a PettingZoo ``ParallelEnv`` via ``turn_based_aec_to_parallel``.
+
+    Each parallel step applies the action of the agent whose turn it is (named in
+    ``infos[agent]["active_agent"]``); the other agent's action is ignored.
+    """
+    return turn_based_aec_to_parallel(env(env_id, **kwargs))
