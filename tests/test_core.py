@@ -5,7 +5,6 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-from rooms_controller import safe_action
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import robust_options  # noqa: F401
@@ -19,14 +18,16 @@ from robust_options.envs import (
     parse_task,
 )
 from robust_options.envs.rooms import RoomsEnv
+from rooms_controller import safe_action
 
 LEFT, RIGHT, UP = 0, 1, 2
 
 
 def play(env, policy=safe_action, max_steps=10_000):
     """Run one episode from the current state; return the list of (obs, reward, term, trunc, info)."""
-    obs = env.unwrapped._dict_observation(env.unwrapped._observe(env.unwrapped.state, env.unwrapped.current_subtask),
-                                          env.unwrapped.current_subtask)
+    obs = env.unwrapped._dict_observation(
+        env.unwrapped._observe(env.unwrapped.state, env.unwrapped.current_subtask), env.unwrapped.current_subtask
+    )
     out = []
     for _ in range(max_steps):
         obs, reward, terminated, truncated, info = env.step(policy(obs))
@@ -295,8 +296,9 @@ def test_sb3_sac_learns_a_few_thousand_steps():
     from stable_baselines3 import SAC
 
     env = gym.make("RobustRooms-v0")
-    model = SAC("MultiInputPolicy", env, learning_starts=500, batch_size=64, seed=0,
-                policy_kwargs=dict(net_arch=[32, 32]))
+    model = SAC(
+        "MultiInputPolicy", env, learning_starts=500, batch_size=64, seed=0, policy_kwargs=dict(net_arch=[32, 32])
+    )
     model.learn(2_000)
     assert model.num_timesteps == 2_000
     action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)

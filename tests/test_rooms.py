@@ -212,11 +212,7 @@ def test_touching_a_wall_face_from_inside_is_safe():
 
 def _free_oracle(x: float, y: float) -> bool:
     """Independent point test: interior or a door passage, and not on an obstacle bar."""
-    in_rect = (
-        (abs(x) <= 4 and abs(y) <= 4)
-        or (abs(x) <= 1 and 4 <= abs(y) <= 6)
-        or (abs(y) <= 1 and 4 <= abs(x) <= 6)
-    )
+    in_rect = (abs(x) <= 4 and abs(y) <= 4) or (abs(x) <= 1 and 4 <= abs(y) <= 6) or (abs(y) <= 1 and 4 <= abs(x) <= 6)
     on_bar = (y == -3.0 and -3 <= x <= 0) or (x == 0.0 and -6 <= y <= -3)
     return in_rect and not on_bar
 
@@ -228,10 +224,9 @@ def _crosses_bar(x0, y0, x1, y1) -> bool:
         return np.sign((bx - ax) * (cy - ay) - (by - ay) * (cx - ax))
 
     for ax, ay, bx, by in ((-3.0, -3.0, 0.0, -3.0), (0.0, -6.0, 0.0, -3.0)):
-        if (
-            orient(x0, y0, x1, y1, ax, ay) != orient(x0, y0, x1, y1, bx, by)
-            and orient(ax, ay, bx, by, x0, y0) != orient(ax, ay, bx, by, x1, y1)
-        ):
+        if orient(x0, y0, x1, y1, ax, ay) != orient(x0, y0, x1, y1, bx, by) and orient(
+            ax, ay, bx, by, x0, y0
+        ) != orient(ax, ay, bx, by, x1, y1):
             return True
     return False
 
@@ -243,9 +238,11 @@ coordinate = st.floats(min_value=-6.5, max_value=6.5, allow_nan=False)
 @given(coordinate, coordinate, st.floats(-1, 1), st.floats(-1, 1))
 def test_segment_test_agrees_with_dense_sampling(x0, y0, dx, dy):
     x1, y1 = x0 + dx, y0 + dy
-    corners = np.array([(sx * 1.0, sy * 4.0) for sx in (-1, 1) for sy in (-1, 1)]
-                       + [(sx * 4.0, sy * 1.0) for sx in (-1, 1) for sy in (-1, 1)]
-                       + [(-3.0, -3.0), (0.0, -3.0), (0.0, -6.0)])
+    corners = np.array(
+        [(sx * 1.0, sy * 4.0) for sx in (-1, 1) for sy in (-1, 1)]
+        + [(sx * 4.0, sy * 1.0) for sx in (-1, 1) for sy in (-1, 1)]
+        + [(-3.0, -3.0), (0.0, -3.0), (0.0, -6.0)]
+    )
     # Skip segments grazing a corner or an end of a bar, where sampling cannot decide.
     p, d = np.array([x0, y0]), np.array([dx, dy])
     t = np.clip(((corners - p) @ d) / max(d @ d, 1e-300), 0, 1)
@@ -319,7 +316,9 @@ def test_subtask_functions_match_the_env_for_every_subtask():
             obs, _ = start(env, position, subtask)
             next_obs, reward, terminated, _, info = env.step(action)
             pre_jump = info["completion_observation"] if info["subtask_completed"] else next_obs["observation"]
-            relabelled = functions.reward(obs["observation"][None], action[None], pre_jump[None], [info["crashed"]], subtask)
+            relabelled = functions.reward(
+                obs["observation"][None], action[None], pre_jump[None], [info["crashed"]], subtask
+            )
             assert relabelled[0] == pytest.approx(reward, abs=1e-5)
             assert functions.is_complete(pre_jump[None], subtask)[0] == info["subtask_completed"]
             if info["subtask_completed"]:

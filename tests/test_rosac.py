@@ -10,7 +10,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import robust_options  # noqa: F401
-from robust_options.algos import ROSAC, ROSAC_a, EpsilonGreedyAdversary, MultiTaskBatch
+from robust_options.algos import ROSAC, EpsilonGreedyAdversary, MultiTaskBatch, ROSAC_a
 from robust_options.algos.policies import MultiTaskPolicy
 from robust_options.envs import AdversaryContext
 from robust_options.envs.rooms import RoomsEnv
@@ -258,8 +258,9 @@ def test_training_installs_the_exploration_adversary():
     model.learn(50)
     installed = model.get_env().get_attr("adversary")[0]
     assert isinstance(installed, EpsilonGreedyAdversary) and installed.epsilon == 0.15
-    ablation = ROSAC_a("MultiTaskPolicy", "RobustRooms-v0", learning_starts=10, batch_size=8,
-                       policy_kwargs=dict(net_arch=[8]))
+    ablation = ROSAC_a(
+        "MultiTaskPolicy", "RobustRooms-v0", learning_starts=10, batch_size=8, policy_kwargs=dict(net_arch=[8])
+    )
     ablation.learn(20)
     assert ablation.adversary_epsilon == 1.0
     assert ablation.get_env().get_attr("adversary")[0].epsilon == 1.0
@@ -291,8 +292,10 @@ def test_save_load_round_trip_gives_identical_predictions(tmp_path):
     model.save(tmp_path / "model")
     model.save_replay_buffer(tmp_path / "buffer")
     loaded = ROSAC.load(tmp_path / "model")
-    obs = {"observation": np.random.default_rng(0).uniform(-0.6, 0.6, (7, 2)).astype(np.float32),
-           "subtask": np.array([0, 1, 2, 0, 1, 2, 0])}
+    obs = {
+        "observation": np.random.default_rng(0).uniform(-0.6, 0.6, (7, 2)).astype(np.float32),
+        "subtask": np.array([0, 1, 2, 0, 1, 2, 0]),
+    }
     np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
     th.testing.assert_close(loaded.ent_coef_values(), model.ent_coef_values())
     assert loaded.subtask_names == model.subtask_names
@@ -319,8 +322,9 @@ def test_vec_envs_of_any_size_and_subprocess_snapshots():
     model = small_rosac(make_vec_env("RobustRooms-v0", n_envs=3, seed=0))
     model.learn(300)
     assert model.num_timesteps == 300 and not model._adversary_is_snapshot
-    vec = make_vec_env("RobustRooms-v0", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv,
-                       vec_env_kwargs=dict(start_method="fork"))
+    vec = make_vec_env(
+        "RobustRooms-v0", n_envs=2, seed=0, vec_env_cls=SubprocVecEnv, vec_env_kwargs=dict(start_method="fork")
+    )
     try:
         model = small_rosac(vec, adversary_sync_freq=50)
         model.learn(300)
@@ -378,3 +382,33 @@ def test_policy_routes_each_row_to_its_subtask_network():
 def test_policy_rejects_plain_spaces():
     with pytest.raises(ValueError, match="multi-task env"):
         MultiTaskPolicy(gym.spaces.Box(-1, 1, (2,)), gym.spaces.Box(-1, 1, (2,)), lambda _: 1e-3)
+
+
+# ----------------------------------------------------------------------------- the game feeds it too
+class NearExitRooms(RoomsEnv):
+    """Rooms starting one step from the exit, so that random actions complete subtasks often."""
+
+    def _sample_initial_state(self, subtask):
+        return np.array([[-4.6, 0.5], [4.6, -0.5], [0.5, 4.6]][subtask]) + self.np_random.uniform(-0.2, 0.2, 2)
+
+
+def test_training_on_the_stagewise_game_equals_training_on_the_env():
+    from robust_options.envs.game import StagewiseGame
+    from robust_options.envs.game import env as game_env
+
+    def run(env):
+        model = small_rosac(env, learning_starts=100, adversary_epsilon=0.5, seed=3)
+        model.learn(700)
+        return model
+
+    on_env = run(NearExitRooms(max_episode_steps=6))
+    on_game = run(StagewiseGame(NearExitRooms(max_episode_steps=6)))
+    wrapped = run(game_env(NearExitRooms(max_episode_steps=6)))  # under PettingZoo's wrappers
+    assert on_env._choice_counts.sum() > 30  # the adversary's turns were exercised
+    for other in (on_game, wrapped):
+        np.testing.assert_array_equal(other._choice_counts, on_env._choice_counts)
+        assert dict(other.logger.name_to_value) == dict(on_env.logger.name_to_value)
+        assert all(th.equal(a, b) for a, b in zip(other.policy.parameters(), on_env.policy.parameters()))
+        for field in ("observations", "next_observations", "rewards", "terminals", "completed"):
+            np.testing.assert_array_equal(getattr(other.replay_buffer, field), getattr(on_env.replay_buffer, field))
+    assert isinstance(on_game.get_env().get_attr("adversary")[0], EpsilonGreedyAdversary)

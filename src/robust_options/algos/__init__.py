@@ -3,7 +3,7 @@
 from robust_options.algos.buffers import MultiTaskBatch, MultiTaskReplayBuffer
 from robust_options.algos.policies import MultiTaskPolicy
 from robust_options.algos.registry import ALGORITHMS, AlgorithmSpec, get_algorithm, register_algorithm
-from robust_options.algos.rosac import PAPER_HYPERPARAMETERS, ROSAC, ROSAC_a, EpsilonGreedyAdversary
+from robust_options.algos.rosac import PAPER_HYPERPARAMETERS, ROSAC, EpsilonGreedyAdversary, ROSAC_a
 
 __all__ = [
     "ALGORITHMS",

@@ -118,7 +118,10 @@ class MultiTaskReplayBuffer(ReplayBuffer):
     ) -> None:
         if optimize_memory_usage:
             raise ValueError("optimize_memory_usage is not supported by MultiTaskReplayBuffer")
-        if not isinstance(observation_space, spaces.Dict) or set(observation_space.spaces) != {"observation", "subtask"}:
+        if not isinstance(observation_space, spaces.Dict) or set(observation_space.spaces) != {
+            "observation",
+            "subtask",
+        }:
             raise ValueError(f"observation_space must be Dict(observation, subtask), got {observation_space}")
         BaseBuffer.__init__(self, buffer_size, observation_space, action_space, device, n_envs=n_envs)
         if buffer_size < n_envs:
@@ -172,7 +175,10 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         valid_for = None
         if self.subtask_functions is not None:
             valid_for = ~np.stack(
-                [np.asarray(self.subtask_functions.is_complete(observation, j), dtype=bool) for j in range(self.num_subtasks)],
+                [
+                    np.asarray(self.subtask_functions.is_complete(observation, j), dtype=bool)
+                    for j in range(self.num_subtasks)
+                ],
                 axis=1,
             )
         for e in range(self.n_envs):
@@ -249,9 +255,9 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         if batch_size < 1:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
         counts = self._index.count
-        draws = (np.random.random_sample((self.num_subtasks, batch_size)) * np.maximum(counts, 1)[:, None]).astype(
-            np.int64
-        )
+        # The global generator, which SB3's set_random_seed seeds, as SB3's own buffers use.
+        uniform = np.random.random_sample((self.num_subtasks, batch_size))  # noqa: NPY002
+        draws = (uniform * np.maximum(counts, 1)[:, None]).astype(np.int64)
         rows = np.take_along_axis(self._index.members, draws, axis=1)
         rows[counts == 0] = 0
         return rows
@@ -285,8 +291,13 @@ class MultiTaskReplayBuffer(ReplayBuffer):
             functions = self.subtask_functions
             flat_next = next_observations.reshape(k * b, *self.inner_shape)
             rewards = np.asarray(
-                functions.reward(observations.reshape(k * b, *self.inner_shape), actions.reshape(k * b, -1),
-                                 flat_next, terminals.reshape(-1), subtask_of_block),
+                functions.reward(
+                    observations.reshape(k * b, *self.inner_shape),
+                    actions.reshape(k * b, -1),
+                    flat_next,
+                    terminals.reshape(-1),
+                    subtask_of_block,
+                ),
                 dtype=np.float32,
             ).reshape(k, b)
             completed = np.asarray(functions.is_complete(flat_next, subtask_of_block), dtype=bool).reshape(k, b)
@@ -295,8 +306,12 @@ class MultiTaskReplayBuffer(ReplayBuffer):
             finals = flat_next[completed_index]
             source = subtask_of_block[completed_index]
             candidates = np.stack(
-                [np.asarray(functions.jump(finals, source, j), dtype=self.inner_dtype).reshape(len(finals), *self.inner_shape)
-                 for j in range(k)],
+                [
+                    np.asarray(functions.jump(finals, source, j), dtype=self.inner_dtype).reshape(
+                        len(finals), *self.inner_shape
+                    )
+                    for j in range(k)
+                ],
                 axis=1,
             )
             allowed = self.successors[source]

@@ -78,8 +78,9 @@ class StackedMLP(nn.Module):
 class MultiTaskActor(nn.Module):
     """One squashed-Gaussian policy per subtask (SAC's actor, stacked over K subtasks)."""
 
-    def __init__(self, num_subtasks: int, features_dim: int, action_dim: int, hidden: list[int],
-                 activation_fn: type[nn.Module]) -> None:
+    def __init__(
+        self, num_subtasks: int, features_dim: int, action_dim: int, hidden: list[int], activation_fn: type[nn.Module]
+    ) -> None:
         super().__init__()
         self.num_subtasks = num_subtasks
         self.latent = StackedMLP(num_subtasks, features_dim, hidden, None, activation_fn)
@@ -114,8 +115,15 @@ class MultiTaskActor(nn.Module):
 class MultiTaskCritic(nn.Module):
     """``n_critics`` Q-networks per subtask, all ``n_critics * K`` evaluated in one stacked MLP."""
 
-    def __init__(self, num_subtasks: int, features_dim: int, action_dim: int, hidden: list[int],
-                 activation_fn: type[nn.Module], n_critics: int = 2) -> None:
+    def __init__(
+        self,
+        num_subtasks: int,
+        features_dim: int,
+        action_dim: int,
+        hidden: list[int],
+        activation_fn: type[nn.Module],
+        n_critics: int = 2,
+    ) -> None:
         super().__init__()
         self.num_subtasks, self.n_critics = num_subtasks, n_critics
         self.q_networks = StackedMLP(n_critics * num_subtasks, features_dim + action_dim, hidden, 1, activation_fn)
@@ -196,15 +204,18 @@ class MultiTaskPolicy(BasePolicy):
         self.action_dim = int(np.prod(action_space.shape))
         pi, qf = _parse_net_arch(net_arch)
         self.actor = MultiTaskActor(self.num_subtasks, self.features_dim, self.action_dim, pi, activation_fn)
-        self.critic = MultiTaskCritic(self.num_subtasks, self.features_dim, self.action_dim, qf, activation_fn,
-                                      self.n_critics)
-        self.critic_target = MultiTaskCritic(self.num_subtasks, self.features_dim, self.action_dim, qf,
-                                             activation_fn, self.n_critics)
+        self.critic = MultiTaskCritic(
+            self.num_subtasks, self.features_dim, self.action_dim, qf, activation_fn, self.n_critics
+        )
+        self.critic_target = MultiTaskCritic(
+            self.num_subtasks, self.features_dim, self.action_dim, qf, activation_fn, self.n_critics
+        )
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
         self.actor.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
-        self.critic.optimizer = self.optimizer_class(self.critic.parameters(), lr=lr_schedule(1),
-                                                     **self.optimizer_kwargs)
+        self.critic.optimizer = self.optimizer_class(
+            self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
         self.set_training_mode(False)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:

@@ -38,19 +38,24 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 from robust_options.algos.buffers import MultiTaskBatch, MultiTaskReplayBuffer
 from robust_options.algos.policies import MultiTaskPolicy, check_multitask_spaces
 from robust_options.envs.core import Adversary, AdversaryContext
+from robust_options.envs.game import OptionsView, StagewiseGame
 
-__all__ = ["PAPER_HYPERPARAMETERS", "ROSAC", "ROSAC_a", "EpsilonGreedyAdversary", "PolicySnapshot"]
+__all__ = ["PAPER_HYPERPARAMETERS", "ROSAC", "EpsilonGreedyAdversary", "PolicySnapshot", "ROSAC_a"]
 
 # The paper's settings (../shared/REFERENCE.md) for the registered benchmarks; batch_size is per
 # subtask (F1/10th: the paper's 5 x 128; Rooms: 3 x 100, the paper's 300 in total).
 PAPER_HYPERPARAMETERS: dict[str, dict[str, Any]] = {
-    "RobustRooms-v0": dict(learning_rate=1e-2, ent_coef=0.05, batch_size=100, learning_starts=10_000, net_arch=[64, 64]),
-    "RobustF110-v0": dict(learning_rate=1e-3, ent_coef=0.06, batch_size=128, learning_starts=10_000,
-                          net_arch=[128, 128]),
+    "RobustRooms-v0": dict(
+        learning_rate=1e-2, ent_coef=0.05, batch_size=100, learning_starts=10_000, net_arch=[64, 64]
+    ),
+    "RobustF110-v0": dict(
+        learning_rate=1e-3, ent_coef=0.06, batch_size=128, learning_starts=10_000, net_arch=[128, 128]
+    ),
 }
 # Other envs: SB3's SAC defaults.
-GENERIC_HYPERPARAMETERS: dict[str, Any] = dict(learning_rate=3e-4, ent_coef="auto", batch_size=256,
-                                               learning_starts=100, net_arch=[256, 256])
+GENERIC_HYPERPARAMETERS: dict[str, Any] = dict(
+    learning_rate=3e-4, ent_coef="auto", batch_size=256, learning_starts=100, net_arch=[256, 256]
+)
 
 
 def _env_id(env: Any) -> str | None:
@@ -137,7 +142,9 @@ class ROSAC(SAC):
     Args:
         policy: ``"MultiTaskPolicy"`` (or a subclass of :class:`MultiTaskPolicy`).
         env: a multi-task env (``Dict(observation, subtask)`` observations; see
-            :mod:`robust_options.envs.core`), an env id, or a VecEnv of them.
+            :mod:`robust_options.envs.core`), an env id, or a VecEnv of them; or a
+            :class:`~robust_options.envs.game.StagewiseGame`, on which ROSAC plays the options
+            agent and answers the adversary agent's turns with its epsilon-greedy rule.
         learning_rate, batch_size, learning_starts, ent_coef: ``None`` takes the paper's value for
             the registered benchmark envs (:data:`PAPER_HYPERPARAMETERS`), else SB3's SAC default.
             ``batch_size`` is **per subtask**: a gradient step uses ``K * batch_size`` rows.
@@ -202,6 +209,8 @@ class ROSAC(SAC):
         self.relabel = relabel
         self.adversary_sync_freq = int(adversary_sync_freq)
 
+        if isinstance(getattr(env, "unwrapped", None), StagewiseGame):
+            env = OptionsView(env)  # play the options agent; answer the adversary's turns ourselves
         defaults = PAPER_HYPERPARAMETERS.get(_env_id(env) or "", GENERIC_HYPERPARAMETERS)
         policy_kwargs = dict(policy_kwargs or {})
         policy_kwargs.setdefault("net_arch", list(defaults["net_arch"]))
@@ -294,8 +303,11 @@ class ROSAC(SAC):
             self.log_ent_coef = th.full((k,), float(np.log(init)), device=self.device).requires_grad_(True)
             self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1))
         else:
-            values = np.broadcast_to(np.asarray(self.ent_coef, dtype=np.float64), (k,)) if np.ndim(self.ent_coef) == 0 \
+            values = (
+                np.broadcast_to(np.asarray(self.ent_coef, dtype=np.float64), (k,))
+                if np.ndim(self.ent_coef) == 0
                 else np.asarray(self.ent_coef, dtype=np.float64)
+            )
             if values.shape != (k,) or not np.all(np.isfinite(values)) or np.any(values < 0):
                 raise ValueError(f"ent_coef must be a non-negative float or {k} of them, got {self.ent_coef!r}")
             self.ent_coef_tensor = th.as_tensor(values.copy(), dtype=th.float32, device=self.device)
@@ -438,24 +450,40 @@ class ROSAC(SAC):
         self.replay_buffer.subtask_functions = self.subtask_functions
 
     # ------------------------------------------------------------------ SB3 plumbing
-    def learn(self, total_timesteps: int, callback=None, log_interval: int = 4, tb_log_name: str = "ROSAC",
-              reset_num_timesteps: bool = True, progress_bar: bool = False):
+    def learn(
+        self,
+        total_timesteps: int,
+        callback=None,
+        log_interval: int = 4,
+        tb_log_name: str = "ROSAC",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ):
         """Train for ``total_timesteps`` env steps (SB3's ``learn``)."""
-        return super().learn(total_timesteps=total_timesteps, callback=callback, log_interval=log_interval,
-                             tb_log_name=tb_log_name, reset_num_timesteps=reset_num_timesteps,
-                             progress_bar=progress_bar)
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_exploration_adversary"]
 
 
-class ROSAC_a(ROSAC):  # noqa: N801 - the paper's name for the ablation
+class ROSAC_a(ROSAC):
     """The paper's ablation ROSAC_a: ROSAC with a uniformly random training adversary (``adversary_epsilon=1``).
 
     The critic target still takes the minimum over next subtasks.
     """
 
-    def __init__(self, policy: str | type[MultiTaskPolicy], env: GymEnv | str | None,
-                 adversary_epsilon: float = 1.0, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        policy: str | type[MultiTaskPolicy],
+        env: GymEnv | str | None,
+        adversary_epsilon: float = 1.0,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(policy, env, adversary_epsilon=adversary_epsilon, **kwargs)
-

@@ -33,6 +33,7 @@ non-finite or malformed actions raise ``ValueError``.
 from __future__ import annotations
 
 import abc
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Generic, Protocol, TypeVar, runtime_checkable
@@ -218,11 +219,9 @@ def parse_task(
         raise ValueError("task must contain at least one subtask")
     indices = tuple(parse_subtask(item, subtasks, name=f"task[{i}]") for i, item in enumerate(items))
     if successors is not None:
-        for i, (before, after) in enumerate(zip(indices[:-1], indices[1:])):
+        for i, (before, after) in enumerate(itertools.pairwise(indices)):
             if not successors[before, after]:
-                raise ValueError(
-                    f"task[{i + 1}]: subtask {subtasks[after]!r} may not follow {subtasks[before]!r}"
-                )
+                raise ValueError(f"task[{i + 1}]: subtask {subtasks[after]!r} may not follow {subtasks[before]!r}")
     return indices
 
 
@@ -420,9 +419,7 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
                 raise ValueError(f"options['max_subtasks'] must be a positive integer, got {max_subtasks!r}")
             max_subtasks = int(max_subtasks)
             if task is not None and max_subtasks != len(task):
-                raise ValueError(
-                    f"options: max_subtasks={max_subtasks} contradicts a task of length {len(task)}"
-                )
+                raise ValueError(f"options: max_subtasks={max_subtasks} contradicts a task of length {len(task)}")
 
         if task is not None:
             subtask = task[0]
@@ -485,9 +482,7 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
             self.subtasks_completed += 1
             allowed = self.successors[subtask]
             candidates = self._jump_candidates(state, subtask)
-            candidate_observations = np.stack(
-                [np.asarray(self._observe(c, nxt)) for nxt, c in enumerate(candidates)]
-            )
+            candidate_observations = np.stack([np.asarray(self._observe(c, nxt)) for nxt, c in enumerate(candidates)])
             info.update(
                 subtask_completed=True,
                 completed_subtask=subtask,

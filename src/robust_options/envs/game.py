@@ -70,9 +70,16 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import turn_based_aec_to_parallel
 
-from robust_options.envs.core import ExternalAdversary, MultiTaskEnv, get_multitask_env
+from robust_options.envs.core import (
+    Adversary,
+    AdversaryContext,
+    ExternalAdversary,
+    MultiTaskEnv,
+    RandomAdversary,
+    get_multitask_env,
+)
 
-__all__ = ["ADVERSARY", "OPTIONS", "StagewiseGame", "env", "parallel_env", "raw_env"]
+__all__ = ["ADVERSARY", "OPTIONS", "OptionsView", "StagewiseGame", "env", "parallel_env", "raw_env"]
 
 OPTIONS = "options"
 ADVERSARY = "adversary"
@@ -357,6 +364,118 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
     def close(self) -> None:
         """Close the wrapped env (and its window, if any)."""
         self.env.close()
+
+
+class OptionsView(gym.Env):
+    """The options agent's view of a :class:`StagewiseGame`, as a Gymnasium env.
+
+    It plays the ``"options"`` agent and answers every turn of the ``"adversary"`` agent with an
+    :class:`~robust_options.envs.core.Adversary` (uniform random until :meth:`set_adversary`), so
+    single-agent learners such as ROSAC train on a game object directly. Steps, observations and
+    ``info`` follow the multi-task contract exactly as the wrapped env does under the same
+    adversary: ``info["next_subtask"]`` is the adversary agent's move, and the adversary draws its
+    randomness from the wrapped env's generator, so the same seed gives the same run on the game
+    as on the env.
+
+    Args:
+        game: a :class:`StagewiseGame` (possibly under PettingZoo wrappers).
+        adversary: answers the adversary agent's turns (default uniform random).
+    """
+
+    def __init__(self, game: AECEnv, adversary: Adversary | None = None) -> None:
+        unwrapped = getattr(game, "unwrapped", game)
+        if not isinstance(unwrapped, StagewiseGame):
+            raise TypeError(f"game must be a StagewiseGame, got {type(unwrapped).__name__}")
+        self.game = game
+        self._game = unwrapped
+        self.observation_space = unwrapped.observation_space(OPTIONS)
+        self.action_space = unwrapped.action_space(OPTIONS)
+        self.metadata = unwrapped.metadata
+        self.render_mode = unwrapped.render_mode
+        self.spec = unwrapped.env.spec  # the env the game is played on (algorithms read its id)
+        self._adversary: Adversary = RandomAdversary() if adversary is None else adversary
+
+    # The multi-task structure, read by algorithms through get_attr.
+    @property
+    def multitask_env(self) -> MultiTaskEnv:
+        """The multi-task env under the game."""
+        return self._game.multitask_env
+
+    @property
+    def subtasks(self) -> tuple[str, ...]:
+        """The subtask names."""
+        return self._game.subtasks
+
+    @property
+    def successors(self) -> np.ndarray:
+        """Which subtasks may follow which."""
+        return self.multitask_env.successors
+
+    @property
+    def subtask_functions(self):
+        """The env's batched per-subtask functions (for relabelling), or ``None``."""
+        return self.multitask_env.subtask_functions
+
+    @property
+    def adversary(self) -> Adversary:
+        """Who answers the adversary agent's turns."""
+        return self._adversary
+
+    def set_adversary(self, adversary: Adversary | None) -> None:
+        """Install the adversary that answers the adversary agent's turns (``None``: uniform random)."""
+        self._adversary = RandomAdversary() if adversary is None else adversary
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Reset the game (``options`` as :meth:`StagewiseGame.reset`); return the options' observation and info."""
+        self.game.reset(seed=seed, options=options)
+        return self.game.observe(OPTIONS), self._options_info()
+
+    def step(self, action: Any):
+        """One options' step; a completion is answered by the adversary before returning."""
+        game = self._game
+        self.game.step(action)
+        reward = float(game.rewards[OPTIONS])
+        terminated, truncated = bool(game.terminations[OPTIONS]), bool(game.truncations[OPTIONS])
+        info = self._options_info()
+        if info.get("awaiting_adversary"):
+            choice = self._choose(info)
+            del info["awaiting_adversary"]
+            info["next_subtask"] = choice
+            if game.agent_selection == ADVERSARY:
+                self.game.step(choice)
+            else:
+                # The completion coincided with the end of the game: make the jump the env would make.
+                self.multitask_env.choose_next_subtask(choice)
+                return self._jumped_observation(), reward, terminated, truncated, info
+        return self.game.observe(OPTIONS), reward, terminated, truncated, info
+
+    def _choose(self, info: dict[str, Any]) -> int:
+        env = self.multitask_env
+        context = AdversaryContext(
+            completed_subtask=int(info["completed_subtask"]),
+            allowed=np.asarray(info["allowed_next_subtasks"], dtype=bool),
+            candidate_observations=info["candidate_observations"],
+            history=tuple(env.history),
+            np_random=env.np_random,
+        )
+        return int(self._adversary.choose(context))
+
+    def _jumped_observation(self) -> dict[str, Any]:
+        env = self.multitask_env
+        return env._dict_observation(env._observe(env.state, env.current_subtask), env.current_subtask)
+
+    def _options_info(self) -> dict[str, Any]:
+        info = dict(self._game.infos[OPTIONS])
+        info.pop("discount", None)
+        return info
+
+    def render(self):
+        """Render the game (the wrapped env)."""
+        return self.game.render()
+
+    def close(self) -> None:
+        """Close the game."""
+        self.game.close()
 
 
 def raw_env(env_id: gym.Env | str, **kwargs: Any) -> StagewiseGame:

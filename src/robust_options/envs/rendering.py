@@ -33,7 +33,7 @@ class Canvas:
             raise ValueError(f"size must be at least 8 pixels, got {size}")
         self.scale = size / (x_max - x_min)
         self.width = int(size)
-        self.height = max(1, int(round((y_max - y_min) * self.scale)))
+        self.height = max(1, round((y_max - y_min) * self.scale))
         self.x_min, self.y_max = x_min, y_max
         self.image = np.empty((self.height, self.width, 3), dtype=np.uint8)
         self.image[:] = background

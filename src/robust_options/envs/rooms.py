@@ -59,7 +59,7 @@ from gymnasium import spaces
 from robust_options.envs.core import Adversary, MultiTaskEnv
 from robust_options.envs.rendering import Canvas, HumanWindow
 
-__all__ = ["RoomsEnv", "RoomsSubtaskFunctions", "ROOM_SUBTASKS"]
+__all__ = ["ROOM_SUBTASKS", "RoomsEnv", "RoomsSubtaskFunctions"]
 
 ROOM_SUBTASKS = ("left", "right", "up")
 
@@ -154,7 +154,14 @@ def segment_is_safe(x0, y0, x1, y1):  # pragma: no cover - compiled
     ends = np.empty(n)
     for k in range(n):
         starts[k], ends[k] = _clip_to_rectangle(
-            x0, y0, dx, dy, _FREE_RECTANGLES[k, 0], _FREE_RECTANGLES[k, 1], _FREE_RECTANGLES[k, 2], _FREE_RECTANGLES[k, 3]
+            x0,
+            y0,
+            dx,
+            dy,
+            _FREE_RECTANGLES[k, 0],
+            _FREE_RECTANGLES[k, 1],
+            _FREE_RECTANGLES[k, 2],
+            _FREE_RECTANGLES[k, 3],
         )
     # The segment is free iff the rectangles' parameter intervals cover [0, 1].
     reach = -1.0
@@ -358,17 +365,15 @@ class RoomsEnv(MultiTaskEnv[np.ndarray]):
             raise ValueError(f"initial_state must be finite, got {tuple(position)}")
         x, y = float(position[0]), float(position[1])
         if not point_is_free(x, y):
-            raise ValueError(
-                f"initial_state {tuple(position)} lies inside a wall, on the obstacle or outside the cell"
-            )
+            raise ValueError(f"initial_state {tuple(position)} lies inside a wall, on the obstacle or outside the cell")
         if _completes(x, y, subtask):
-            raise ValueError(
-                f"initial_state {tuple(position)} already completes subtask {self.subtasks[subtask]!r}"
-            )
+            raise ValueError(f"initial_state {tuple(position)} already completes subtask {self.subtasks[subtask]!r}")
         return position.copy()
 
     def _transition(self, state: np.ndarray, action: np.ndarray, subtask: int):
-        nx, ny, reward, crashed = _rooms_step(float(state[0]), float(state[1]), float(action[0]), float(action[1]), subtask)
+        nx, ny, reward, crashed = _rooms_step(
+            float(state[0]), float(state[1]), float(action[0]), float(action[1]), subtask
+        )
         return np.array([nx, ny]), reward, crashed
 
     def _is_complete(self, state: np.ndarray, subtask: int) -> bool:
@@ -418,8 +423,11 @@ class RoomsEnv(MultiTaskEnv[np.ndarray]):
 
     def _draw(self) -> np.ndarray:
         margin = 0.5
-        canvas = Canvas((-HALF_CELL - margin, HALF_CELL + margin, -HALF_CELL - margin, HALF_CELL + margin),
-                        size=self.render_size, background=_COLORS["wall"])
+        canvas = Canvas(
+            (-HALF_CELL - margin, HALF_CELL + margin, -HALF_CELL - margin, HALF_CELL + margin),
+            size=self.render_size,
+            background=_COLORS["wall"],
+        )
         for x0, x1, y0, y1 in _FREE_RECTANGLES:
             canvas.fill_rect(x0, y0, x1, y1, _COLORS["floor"])
         # Exit regions (where each subtask completes) in the paper's colours.
