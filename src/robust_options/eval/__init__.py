@@ -1,3 +1,70 @@
-"""Evaluation of option sets against adversaries."""
+"""Evaluation of option sets against adversaries (paper, Section 5).
 
-__all__: list[str] = []
+* :func:`evaluate`: whole tasks against a ``"random"``, ``"mcts"`` or ``"exhaustive"`` adversary
+  (or any adversary object), batched over env copies; returns an :class:`EvaluationResult`.
+* :class:`MCTSAdversary`, :class:`ExhaustiveAdversary`, :class:`RandomAdversary`: the adversaries.
+* :func:`wilson_interval`: the 95% interval of a success rate.
+* :class:`RobustEvalCallback`: periodic evaluation during training, to a CSV and SB3's logger.
+* :func:`plot_learning_curves`, :func:`learning_curves`, :func:`load_eval_csv`: the paper's three
+  panels from those CSV logs.
+
+The callback (Stable-Baselines3, torch) and the plots (matplotlib) are imported on first use.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from robust_options.eval.adversaries import (
+    ExhaustiveAdversary,
+    MCTSAdversary,
+    MCTSNode,
+    MCTSSearchResult,
+    MCTSTreeWalk,
+    RandomAdversary,
+    count_tasks,
+    enumerate_tasks,
+)
+from robust_options.eval.evaluate import DEFAULT_TASK_LENGTHS, EvaluationResult, default_task_length, evaluate
+from robust_options.eval.rollouts import EnvPool, EpisodeOutcome, EpisodeRequest, run_episodes
+from robust_options.eval.stats import wilson_interval
+
+__all__ = [
+    "DEFAULT_TASK_LENGTHS",
+    "PAPER_PANELS",
+    "EnvPool",
+    "EpisodeOutcome",
+    "EpisodeRequest",
+    "EvaluationResult",
+    "ExhaustiveAdversary",
+    "MCTSAdversary",
+    "MCTSNode",
+    "MCTSSearchResult",
+    "MCTSTreeWalk",
+    "RandomAdversary",
+    "RobustEvalCallback",
+    "count_tasks",
+    "default_task_length",
+    "enumerate_tasks",
+    "evaluate",
+    "learning_curves",
+    "load_eval_csv",
+    "plot_learning_curves",
+    "run_episodes",
+    "wilson_interval",
+]
+
+_LAZY = {
+    "RobustEvalCallback": "robust_options.eval.callbacks",
+    "PAPER_PANELS": "robust_options.eval.plots",
+    "learning_curves": "robust_options.eval.plots",
+    "load_eval_csv": "robust_options.eval.plots",
+    "plot_learning_curves": "robust_options.eval.plots",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'robust_options.eval' has no attribute {name!r}")

@@ -1,0 +1,255 @@
+"""Periodic robust evaluation during training, as a Stable-Baselines3 callback.
+
+:class:`RobustEvalCallback` evaluates the model being trained every ``eval_freq`` environment
+steps against the chosen adversaries (:func:`~robust_options.eval.evaluate`) and appends one row per
+evaluation to a CSV file and to the model's SB3 logger. That CSV is what
+:mod:`robust_options.eval.plots` draws learning curves from.
+
+Environment steps are counted the same way for every method: ``model.num_timesteps``, the
+environment transitions used for training. Evaluation runs on its own env copies, so its steps are
+never counted, and it draws no numbers from the training random generators (deterministic actions
+use none; stochastic ones run under a forked, seeded torch generator), so the learning curve is
+the same with or without the callback.
+
+The callback relies on the model for three things only: ``num_timesteps``, ``predict`` and, where
+present, ``logger``. An algorithm that is not an SB3 ``BaseAlgorithm`` can drive it the SB3 way:
+``callback.init_callback(model)``, ``callback.on_training_start(locals(), globals())`` (optional),
+``callback.on_step()`` after every environment step, ``callback.on_training_end()``.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+from stable_baselines3.common.callbacks import BaseCallback
+
+from robust_options.envs.core import Adversary
+from robust_options.eval.adversaries import ExhaustiveAdversary, MCTSAdversary
+from robust_options.eval.evaluate import EvaluationResult, default_task_length, evaluate
+from robust_options.eval.rollouts import EnvPool
+
+__all__ = ["RobustEvalCallback"]
+
+
+class RobustEvalCallback(BaseCallback):
+    """Every ``eval_freq`` env steps, evaluate against adversaries; append a row to a CSV and the logger.
+
+    Args:
+        eval_env: the evaluation env: an env id, a multi-task env instance (deep-copied), a factory
+            or an :class:`~robust_options.eval.EnvPool`. Never the training env itself.
+        eval_freq: evaluate each time ``model.num_timesteps`` reaches a multiple of this.
+        length: subtasks per evaluation task (default: the paper's for the env, 5 for Rooms).
+        adversaries: names (``"random"``, ``"mcts"``, ``"exhaustive"``) or adversary objects; a
+            mapping gives each its column prefix. Default: random and MCTS, as in the paper.
+        n_episodes: episodes per evaluation (per task for exhaustive; paper: 100).
+        seed: evaluation seed, the same at every evaluation (common random numbers across the
+            learning curve).
+        csv_path: the CSV file (``None``: no file, rows are kept in :attr:`rows` only).
+        deterministic: deterministic actions (the default) or sampled ones.
+        env_kwargs: constructor kwargs when ``eval_env`` is an id.
+        adversary_kwargs: per adversary name, its constructor kwargs, e.g.
+            ``{"mcts": {"n_simulations": 1000}}``.
+        batch_size: env copies stepped in lockstep.
+        evaluate_at_start: also evaluate when training starts (a row at the starting step).
+        evaluate_at_end: also evaluate when training ends, unless a row at that step exists.
+        append: append to an existing CSV (its header must match) instead of starting it afresh.
+        progress_bar: show the evaluation's progress bars.
+        verbose: 1 prints a line per evaluation.
+
+    Attributes:
+        rows: every row written, as dicts (also the CSV's content).
+        results: ``(num_timesteps, {prefix: EvaluationResult})`` per evaluation.
+    """
+
+    def __init__(
+        self,
+        eval_env: str | gym.Env | Callable[[], gym.Env] | EnvPool,
+        *,
+        eval_freq: int,
+        length: int | None = None,
+        adversaries: Sequence[str | Adversary] | Mapping[str, str | Adversary] = ("random", "mcts"),
+        n_episodes: int = 100,
+        seed: int = 0,
+        csv_path: str | Path | None = None,
+        deterministic: bool = True,
+        env_kwargs: Mapping[str, Any] | None = None,
+        adversary_kwargs: Mapping[str, Mapping[str, Any]] | None = None,
+        batch_size: int = 128,
+        evaluate_at_start: bool = False,
+        evaluate_at_end: bool = True,
+        append: bool = False,
+        progress_bar: bool = False,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose=verbose)
+        if isinstance(eval_freq, bool) or not isinstance(eval_freq, int) or eval_freq < 1:
+            raise ValueError(f"eval_freq must be a positive integer number of env steps, got {eval_freq!r}")
+        if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
+            raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}")
+        self.eval_freq = eval_freq
+        self.n_episodes = n_episodes
+        self.seed = int(seed)
+        self.deterministic = bool(deterministic)
+        self.batch_size = int(batch_size)
+        self.evaluate_at_start = bool(evaluate_at_start)
+        self.evaluate_at_end = bool(evaluate_at_end)
+        self.progress_bar = bool(progress_bar)
+        self.csv_path = None if csv_path is None else Path(csv_path)
+        self.append = bool(append)
+        self.adversary_kwargs = {str(k).lower(): dict(v) for k, v in (adversary_kwargs or {}).items()}
+        self.adversaries = self._named_adversaries(adversaries)
+        self.pool = EnvPool.from_env(eval_env, env_kwargs=env_kwargs)
+        if length is None:
+            length = default_task_length(self.pool.env_id)
+        if isinstance(length, bool) or not isinstance(length, int) or length < 1:
+            raise ValueError(f"length must be at least 1 subtask, got {length!r}")
+        self.length = length
+        self.rows: list[dict[str, Any]] = []
+        self.results: list[tuple[int, dict[str, EvaluationResult]]] = []
+        self._next_evaluation = eval_freq
+        self._training_started = time.perf_counter()
+        self._header: list[str] | None = None
+
+    def _named_adversaries(self, adversaries: Any) -> dict[str, str | Adversary]:
+        if isinstance(adversaries, (str, Adversary, MCTSAdversary, ExhaustiveAdversary)):
+            adversaries = [adversaries]
+        if isinstance(adversaries, Mapping):
+            named = {str(prefix): adversary for prefix, adversary in adversaries.items()}
+        else:
+            named = {}
+            for adversary in adversaries:
+                prefix = adversary.lower() if isinstance(adversary, str) else _prefix_of(adversary)
+                if prefix in named:
+                    raise ValueError(f"adversaries: two adversaries share the column prefix {prefix!r}; give a mapping")
+                named[prefix] = adversary
+        if not named:
+            raise ValueError("adversaries must name at least one adversary")
+        for prefix, adversary in named.items():
+            if isinstance(adversary, str) and adversary.lower() not in ("random", "mcts", "exhaustive"):
+                raise ValueError(
+                    f"adversaries[{prefix!r}]: unknown adversary {adversary!r}; choose random, mcts or exhaustive"
+                )
+        unused = set(self.adversary_kwargs) - {a.lower() for a in named.values() if isinstance(a, str)}
+        if unused:
+            raise ValueError(f"adversary_kwargs: no adversary named {sorted(unused)} is evaluated")
+        return named
+
+    # ------------------------------------------------------------------ SB3 hooks
+    def init_callback(self, model: Any) -> None:
+        """Attach to ``model`` (anything with ``num_timesteps`` and ``predict``)."""
+        for attribute in ("num_timesteps", "predict"):
+            if not hasattr(model, attribute):
+                raise TypeError(f"RobustEvalCallback needs a model with {attribute!r}, got {type(model).__name__}")
+        super().init_callback(model)
+
+    def _init_callback(self) -> None:
+        self._training_started = time.perf_counter()
+        self.num_timesteps = int(self.model.num_timesteps)
+        self._next_evaluation = (self.num_timesteps // self.eval_freq + 1) * self.eval_freq
+        if self.csv_path is not None:
+            self.csv_path.parent.mkdir(parents=True, exist_ok=True)
+            if not self.append and self.csv_path.exists():
+                self.csv_path.unlink()
+
+    def _on_training_start(self) -> None:
+        if self.evaluate_at_start and not self._has_row_at(self.num_timesteps):
+            self.evaluate_now()
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self._next_evaluation:
+            self.evaluate_now()
+        return True
+
+    def _on_training_end(self) -> None:
+        self.num_timesteps = int(self.model.num_timesteps)
+        if self.evaluate_at_end and not self._has_row_at(self.num_timesteps):
+            self.evaluate_now()
+
+    # ------------------------------------------------------------------ evaluation
+    def _has_row_at(self, timesteps: int) -> bool:
+        return bool(self.rows) and self.rows[-1]["timesteps"] == timesteps
+
+    def evaluate_now(self) -> dict[str, Any]:
+        """Evaluate the model now, write the row and return it."""
+        timesteps = int(self.model.num_timesteps)
+        started = time.perf_counter()
+        results: dict[str, EvaluationResult] = {}
+        row: dict[str, Any] = {"timesteps": timesteps, "wall_time_s": round(started - self._training_started, 3)}
+        for prefix, adversary in self.adversaries.items():
+            kwargs = self.adversary_kwargs.get(adversary.lower()) if isinstance(adversary, str) else None
+            result = evaluate(
+                self.model,
+                self.pool,
+                adversary,
+                length=self.length,
+                n_episodes=self.n_episodes,
+                seed=self.seed,
+                deterministic=self.deterministic,
+                adversary_kwargs=kwargs,
+                batch_size=self.batch_size,
+                progress_bar=self.progress_bar,
+            )
+            results[prefix] = result
+            row[f"{prefix}_success_rate"] = result.success_rate
+            row[f"{prefix}_success_low"] = result.success_interval[0]
+            row[f"{prefix}_success_high"] = result.success_interval[1]
+            row[f"{prefix}_mean_subtasks_completed"] = result.mean_subtasks_completed
+            row[f"{prefix}_env_steps"] = result.env_steps
+            if result.worst_task is not None:
+                row[f"{prefix}_worst_task"] = "-".join(result.worst_task)
+                row[f"{prefix}_worst_task_success_rate"] = result.worst_task_success_rate
+        row["eval_time_s"] = round(time.perf_counter() - started, 3)
+        self.rows.append(row)
+        self.results.append((timesteps, results))
+        self._next_evaluation = (timesteps // self.eval_freq + 1) * self.eval_freq
+        self._write_csv(row)
+        self._record(row)
+        if self.verbose >= 1:
+            summary = ", ".join(
+                f"{p}: {r.success_rate:.3f} ({r.mean_subtasks_completed:.2f} subtasks)" for p, r in results.items()
+            )
+            print(f"Robust evaluation at {timesteps} steps: {summary}")
+        return row
+
+    def _write_csv(self, row: dict[str, Any]) -> None:
+        if self.csv_path is None:
+            return
+        exists = self.csv_path.exists() and self.csv_path.stat().st_size > 0
+        if exists and self._header is None:
+            with self.csv_path.open(newline="") as handle:
+                self._header = next(csv.reader(handle), None)
+        if self._header is None:
+            self._header = list(row)
+        if list(row) != self._header:
+            raise ValueError(
+                f"{self.csv_path}: the CSV's columns {self._header} differ from this evaluation's {list(row)}"
+            )
+        with self.csv_path.open("a", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=self._header)
+            if not exists:
+                writer.writeheader()
+            writer.writerow(row)
+
+    def _record(self, row: dict[str, Any]) -> None:
+        logger = getattr(self.model, "logger", None)
+        if logger is None or not callable(getattr(logger, "record", None)):
+            return
+        for key, value in row.items():
+            if key != "timesteps":
+                logger.record(f"eval/{key}", value)
+        logger.record("time/total_timesteps", row["timesteps"])
+        if callable(getattr(logger, "dump", None)):
+            logger.dump(row["timesteps"])
+
+
+def _prefix_of(adversary: Any) -> str:
+    if isinstance(adversary, MCTSAdversary):
+        return "mcts"
+    if isinstance(adversary, ExhaustiveAdversary):
+        return "exhaustive"
+    return type(adversary).__name__.lower()

@@ -1,0 +1,515 @@
+"""Judge a set of options by the tasks an adversary picks (paper, Section 5).
+
+:func:`evaluate` runs whole tasks of ``length`` subtasks with a policy (an SB3 model, or anything
+with ``predict(obs, deterministic=True) -> (action, state)`` on a batch of Dict observations)
+against an adversary, and returns an :class:`EvaluationResult`: the probability of completing the
+whole task with its 95% Wilson interval, the mean number of subtasks completed, where the options
+failed, the env steps used and, for the search adversaries, the worst task found.
+
+Tasks are driven through the env contract only: ``reset(options={"task": [...]})`` for a fixed task
+(exhaustive, and the task MCTS found), or ``reset(options={"max_subtasks": length})`` with an
+adversary installed by ``set_adversary`` (random, or any adversary object). The first subtask of a
+``max_subtasks`` episode is the env's: its fixed ``initial_subtask``, or uniform random.
+
+Seeding: ``seed`` fixes everything. Each episode is reset with its own seed drawn from it, so
+results do not depend on ``batch_size``. The exhaustive adversary runs every task on the *same*
+start-state seeds (common random numbers), so tasks are compared on equal footing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from tqdm.auto import tqdm
+
+from robust_options.envs.core import Adversary, FixedTaskAdversary
+from robust_options.eval.adversaries import (
+    ADVERSARY_NAMES,
+    ExhaustiveAdversary,
+    MCTSAdversary,
+    RandomAdversary,
+    _check_length,
+)
+from robust_options.eval.rollouts import EnvPool, EpisodeOutcome, EpisodeRequest, check_policy, run_episodes
+from robust_options.eval.stats import wilson_interval
+
+__all__ = ["DEFAULT_TASK_LENGTHS", "EvaluationResult", "default_task_length", "evaluate"]
+
+# The paper's evaluation task lengths (REFERENCE.md, "Evaluation").
+DEFAULT_TASK_LENGTHS: dict[str, int] = {"RobustRooms-v0": 5, "RobustGridRooms-v0": 5, "RobustF110-v0": 25}
+
+
+def default_task_length(env_id: str | None) -> int:
+    """The paper's evaluation task length for ``env_id`` (5 for an env it does not know)."""
+    return DEFAULT_TASK_LENGTHS.get(env_id or "", 5)
+
+
+@dataclass
+class EvaluationResult:
+    """The outcome of :func:`evaluate`; :meth:`to_dict` gives plain JSON types.
+
+    Attributes:
+        adversary: ``"random"``, ``"mcts"``, ``"exhaustive"`` or the adversary object's class name.
+        length: subtasks per task.
+        n_episodes: episodes behind ``success_rate`` (for exhaustive: those of the worst task).
+        successes: how many of them completed the whole task.
+        success_rate: ``successes / n_episodes``: the probability of completing the whole task
+            against this adversary (for the search adversaries: on the task they picked).
+        success_interval: its 95% Wilson interval ``(low, high)``.
+        mean_subtasks_completed: mean subtasks completed in those episodes.
+        failures_by_subtask: subtask name -> episodes that failed while in that subtask.
+        failures_by_position: per position in the task (0-based), episodes that failed there.
+        failures_by_kind: ``{"crash": ..., "timeout": ...}``.
+        env_steps: every env step used, search included.
+        episodes_run: every episode run, search included.
+        worst_task: the task a search adversary picked (subtask names), else ``None``.
+        worst_task_success_rate: its success rate on the evaluation episodes, else ``None``.
+        task_success_rates: exhaustive only: ``"left-right-up..."`` -> success rate, every task.
+        search: details of the search (MCTS: simulations, failures, tree size...; exhaustive:
+            number of tasks, mean success over tasks), else ``None``.
+        env_id, env_kwargs: the env, where known.
+        seed, deterministic: how the episodes were drawn and acted in.
+        wall_time_s: seconds the evaluation took.
+    """
+
+    adversary: str
+    length: int
+    n_episodes: int
+    successes: int
+    success_rate: float
+    success_interval: tuple[float, float]
+    mean_subtasks_completed: float
+    failures_by_subtask: dict[str, int]
+    failures_by_position: list[int]
+    failures_by_kind: dict[str, int]
+    env_steps: int
+    episodes_run: int
+    worst_task: tuple[str, ...] | None = None
+    worst_task_success_rate: float | None = None
+    task_success_rates: dict[str, float] | None = None
+    search: dict[str, Any] | None = None
+    env_id: str | None = None
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    seed: int = 0
+    deterministic: bool = True
+    wall_time_s: float = 0.0
+
+    @property
+    def env_steps_per_second(self) -> float:
+        """Env steps per second of wall time."""
+        return self.env_steps / self.wall_time_s if self.wall_time_s > 0 else math.inf
+
+    def to_dict(self) -> dict[str, Any]:
+        """The result as JSON-ready types (tuples become lists)."""
+        out = asdict(self)
+        out["success_interval"] = list(self.success_interval)
+        out["worst_task"] = None if self.worst_task is None else list(self.worst_task)
+        out["env_steps_per_second"] = self.env_steps_per_second
+        return json.loads(json.dumps(out, default=_json_default))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> EvaluationResult:
+        """Rebuild a result from :meth:`to_dict`'s output."""
+        fields = {k: v for k, v in data.items() if k in cls.__dataclass_fields__}
+        fields["success_interval"] = tuple(fields["success_interval"])
+        if fields.get("worst_task") is not None:
+            fields["worst_task"] = tuple(fields["worst_task"])
+        return cls(**fields)
+
+    def to_json(self, path: str | Path | None = None) -> str:
+        """The result as a JSON string, also written to ``path`` if given."""
+        text = json.dumps(self.to_dict(), indent=2)
+        if path is not None:
+            Path(path).write_text(text + "\n")
+        return text
+
+    def summary(self) -> list[tuple[str, str]]:
+        """``(label, value)`` rows for a table."""
+        low, high = self.success_interval
+        rows = [
+            ("adversary", self.adversary),
+            ("env", str(self.env_id)),
+            ("task length", str(self.length)),
+            ("episodes", str(self.n_episodes)),
+            ("P(complete task)", f"{self.success_rate:.3f}  [95% CI {low:.3f}, {high:.3f}]"),
+            ("mean subtasks completed", f"{self.mean_subtasks_completed:.3f}"),
+        ]
+        if self.worst_task is not None:
+            rows.append(("worst task", " -> ".join(self.worst_task)))
+            rows.append(("worst task success rate", f"{self.worst_task_success_rate:.3f}"))
+        if self.task_success_rates is not None:
+            rows.append(("tasks evaluated", str(len(self.task_success_rates))))
+        failures = ", ".join(f"{name}: {count}" for name, count in self.failures_by_subtask.items())
+        rows.append(("failures by subtask", failures))
+        rows.append(("failures by kind", ", ".join(f"{k}: {v}" for k, v in self.failures_by_kind.items())))
+        rows.append(("env steps", f"{self.env_steps} ({self.episodes_run} episodes)"))
+        rows.append(("wall time", f"{self.wall_time_s:.2f} s ({self.env_steps_per_second:,.0f} steps/s)"))
+        return rows
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return repr(value)
+
+
+class _Tally:
+    """Counts over a group of episodes."""
+
+    def __init__(self, num_subtasks: int, length: int) -> None:
+        self.episodes = 0
+        self.successes = 0
+        self.completed = 0
+        self.steps = 0
+        self.by_subtask = np.zeros(num_subtasks, dtype=np.int64)
+        self.by_position = np.zeros(length, dtype=np.int64)
+        self.crashes = 0
+        self.timeouts = 0
+
+    def add(self, outcome: EpisodeOutcome) -> None:
+        self.episodes += 1
+        self.steps += outcome.steps
+        self.completed += outcome.subtasks_completed
+        if outcome.success:
+            self.successes += 1
+            return
+        if outcome.failed_subtask is not None:
+            self.by_subtask[outcome.failed_subtask] += 1
+        self.by_position[min(outcome.subtasks_completed, len(self.by_position) - 1)] += 1
+        if outcome.crashed:
+            self.crashes += 1
+        else:
+            self.timeouts += 1
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / self.episodes
+
+    @property
+    def mean_completed(self) -> float:
+        return self.completed / self.episodes
+
+
+def _check_count(value: Any, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
+    if value < 1:
+        raise ValueError(f"{name} must be at least 1, got {value}")
+    return int(value)
+
+
+def _resolve_adversary(adversary: Any, adversary_kwargs: Mapping[str, Any] | None) -> tuple[str, Any]:
+    if isinstance(adversary, str):
+        key = adversary.lower()
+        if key not in ADVERSARY_NAMES:
+            raise ValueError(f"adversary: unknown adversary {adversary!r}; choose one of {sorted(ADVERSARY_NAMES)}")
+        return key, ADVERSARY_NAMES[key](**dict(adversary_kwargs or {}))
+    if adversary_kwargs:
+        raise ValueError("adversary_kwargs can only be given with an adversary name, not with an adversary object")
+    if isinstance(adversary, MCTSAdversary):
+        return "mcts", adversary
+    if isinstance(adversary, ExhaustiveAdversary):
+        return "exhaustive", adversary
+    if isinstance(adversary, RandomAdversary):
+        return "random", adversary
+    if isinstance(adversary, Adversary) or callable(getattr(adversary, "choose", None)):
+        return type(adversary).__name__, adversary
+    raise TypeError(
+        "adversary must be 'random', 'mcts', 'exhaustive' or an adversary object with choose(context), "
+        f"got {type(adversary).__name__}"
+    )
+
+
+@contextlib.contextmanager
+def _torch_settings(seed: int, sampled: bool, threads: int | None) -> Iterator[None]:
+    """Seed torch for sampled actions and set its thread count, restoring the caller's state after."""
+    if "torch" not in sys.modules:  # a policy without torch: nothing to set
+        yield
+        return
+    import torch
+
+    previous_threads = torch.get_num_threads()
+    with contextlib.ExitStack() as stack:
+        if sampled:
+            stack.enter_context(torch.random.fork_rng(devices=[]))
+            torch.manual_seed(seed)
+        if threads is not None and threads != previous_threads:
+            torch.set_num_threads(threads)
+            stack.callback(torch.set_num_threads, previous_threads)
+        yield
+
+
+def _progress(enabled: bool, total: int, desc: str) -> Any:
+    return tqdm(total=total, desc=desc, unit="episode", disable=not enabled, leave=False, dynamic_ncols=True)
+
+
+def evaluate(
+    policy: Any,
+    env: str | gym.Env | Callable[[], gym.Env] | EnvPool,
+    adversary: str | Adversary | MCTSAdversary | ExhaustiveAdversary = "random",
+    *,
+    length: int,
+    n_episodes: int = 100,
+    seed: int = 0,
+    deterministic: bool = True,
+    env_kwargs: Mapping[str, Any] | None = None,
+    adversary_kwargs: Mapping[str, Any] | None = None,
+    batch_size: int = 128,
+    progress_bar: bool = True,
+    lift_episode_cap: bool = True,
+    torch_threads: int | None = 1,
+) -> EvaluationResult:
+    """Evaluate ``policy``'s options on tasks of ``length`` subtasks picked by ``adversary``.
+
+    Args:
+        policy: an SB3 model, or anything with ``predict(obs, deterministic=...) -> (action, state)``
+            taking a batch (a Dict of stacked arrays) of observations.
+        env: an env id (made with ``gymnasium.make(env_id, **env_kwargs)``), a multi-task env
+            instance (deep-copied for the batch), a zero-argument env factory, or an :class:`EnvPool`.
+        adversary: ``"random"``, ``"mcts"``, ``"exhaustive"``, a configured :class:`MCTSAdversary`
+            or :class:`ExhaustiveAdversary`, or any per-step adversary object (installed with
+            ``set_adversary``).
+        length: subtasks per task (paper: 5 on Rooms, 25 on F1/10th).
+        n_episodes: episodes per evaluated task (random: in all; exhaustive: per task; MCTS: on
+            the task it found, after the search).
+        seed: fixes every episode's start state and every random choice.
+        deterministic: passed to ``predict`` (``False``: sampled actions, seeded through torch).
+        env_kwargs: constructor kwargs when ``env`` is an id.
+        adversary_kwargs: constructor kwargs when ``adversary`` is a name, e.g.
+            ``{"n_simulations": 1000, "c": 1.414}`` for MCTS or ``{"max_tasks": 10_000}``.
+        batch_size: env copies stepped in lockstep (one ``predict`` call per step for all).
+        progress_bar: show a tqdm progress bar.
+        lift_episode_cap: remove the env's per-episode step cap (kept when the env has no
+            per-subtask limit), so that the training cap does not cut evaluation tasks.
+        torch_threads: torch's intra-op threads during the evaluation (restored afterwards).
+            Small policy networks on batches of at most a few hundred rows run fastest on one
+            thread, and several threads on busy cores can be ten times slower; ``None`` leaves
+            torch's setting alone.
+
+    Raises:
+        ValueError: ``length`` or ``n_episodes`` below 1, an unknown adversary name, or an
+            exhaustive task space larger than its ``max_tasks``.
+    """
+    started = time.perf_counter()
+    check_policy(policy)
+    length = _check_length(length)
+    n_episodes = _check_count(n_episodes, "n_episodes")
+    batch_size = _check_count(batch_size, "batch_size")
+    if torch_threads is not None:
+        torch_threads = _check_count(torch_threads, "torch_threads")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an integer, got {type(seed).__name__}")
+    seed = int(seed)
+    name, adversary = _resolve_adversary(adversary, adversary_kwargs)
+    owns_pool = not isinstance(env, EnvPool)
+    pool = EnvPool.from_env(env, env_kwargs=env_kwargs, lift_episode_cap=lift_episode_cap)
+    multitask = pool.multitask
+    if isinstance(adversary, ExhaustiveAdversary):
+        # Refuse a too-large task space before any episode is run.
+        tasks = adversary.tasks(multitask.successors, length, multitask.initial_subtask)
+    search_sequence, eval_sequence = np.random.SeedSequence(seed).spawn(2)
+    try:
+        with _torch_settings(seed, not deterministic, torch_threads):
+            if isinstance(adversary, ExhaustiveAdversary):
+                result = _exhaustive(
+                    policy,
+                    pool,
+                    tasks,
+                    name,
+                    length,
+                    n_episodes,
+                    eval_sequence,
+                    deterministic,
+                    batch_size,
+                    progress_bar,
+                )
+            elif isinstance(adversary, MCTSAdversary):
+                result = _mcts(
+                    policy,
+                    pool,
+                    adversary,
+                    name,
+                    length,
+                    n_episodes,
+                    search_sequence,
+                    eval_sequence,
+                    deterministic,
+                    batch_size,
+                    progress_bar,
+                )
+            else:
+                result = _per_step(
+                    policy,
+                    pool,
+                    adversary,
+                    name,
+                    length,
+                    n_episodes,
+                    eval_sequence,
+                    deterministic,
+                    batch_size,
+                    progress_bar,
+                )
+    finally:
+        if owns_pool:
+            pool.close()
+    result.env_id = pool.env_id
+    result.env_kwargs = pool.describe()["env_kwargs"]
+    result.seed = seed
+    result.deterministic = bool(deterministic)
+    result.wall_time_s = time.perf_counter() - started
+    return result
+
+
+def _episode_seeds(sequence: np.random.SeedSequence, n: int) -> np.ndarray:
+    return np.random.default_rng(sequence).integers(0, 2**31 - 1, size=n)
+
+
+def _result_from(tally: _Tally, name: str, length: int, subtasks: Sequence[str], **extra: Any) -> EvaluationResult:
+    return EvaluationResult(
+        adversary=name,
+        length=length,
+        n_episodes=tally.episodes,
+        successes=tally.successes,
+        success_rate=tally.success_rate,
+        success_interval=wilson_interval(tally.successes, tally.episodes),
+        mean_subtasks_completed=tally.mean_completed,
+        failures_by_subtask={s: int(c) for s, c in zip(subtasks, tally.by_subtask)},
+        failures_by_position=[int(c) for c in tally.by_position],
+        failures_by_kind={"crash": tally.crashes, "timeout": tally.timeouts},
+        **extra,
+    )
+
+
+def _per_step(policy, pool, adversary, name, length, n_episodes, sequence, deterministic, batch_size, progress_bar):
+    """Random or any per-step adversary: ``max_subtasks`` episodes with the adversary installed."""
+    multitask = pool.multitask
+    tally = _Tally(multitask.num_subtasks, length)
+    seeds = _episode_seeds(sequence, n_episodes)
+    installed = None if isinstance(adversary, RandomAdversary) else adversary
+    if isinstance(adversary, FixedTaskAdversary):
+        if len(adversary.task) < length:
+            raise ValueError(f"adversary: its task has {len(adversary.task)} subtasks, fewer than length={length}")
+        requests = [EpisodeRequest({"task": adversary.task[:length]}, int(s)) for s in seeds]
+    else:
+        requests = [EpisodeRequest({"max_subtasks": length}, int(s), installed) for s in seeds]
+    with _progress(progress_bar, n_episodes, f"{name} adversary") as bar:
+        steps = run_episodes(
+            policy,
+            pool,
+            requests,
+            batch_size=min(batch_size, n_episodes),
+            deterministic=deterministic,
+            on_outcome=lambda r, o: tally.add(o),
+            progress=bar,
+        )
+    return _result_from(tally, name, length, multitask.subtasks, env_steps=steps, episodes_run=tally.episodes)
+
+
+def _task_name(task: Sequence[int], subtasks: Sequence[str]) -> str:
+    return "-".join(subtasks[s] for s in task)
+
+
+def _exhaustive(policy, pool, tasks, name, length, n_episodes, sequence, deterministic, batch_size, progress_bar):
+    """Every task on the same start-state seeds; the headline figures are the worst task's."""
+    multitask = pool.multitask
+    subtasks = multitask.subtasks
+    tallies = [_Tally(multitask.num_subtasks, length) for _ in tasks]
+    seeds = _episode_seeds(sequence, n_episodes)
+    requests = (EpisodeRequest({"task": task}, int(s), tag=index) for index, task in enumerate(tasks) for s in seeds)
+    total = len(tasks) * n_episodes
+    with _progress(progress_bar, total, "exhaustive adversary") as bar:
+        steps = run_episodes(
+            policy,
+            pool,
+            requests,
+            batch_size=min(batch_size, total),
+            deterministic=deterministic,
+            on_outcome=lambda r, o: tallies[r.tag].add(o),
+            progress=bar,
+        )
+    # Worst: lowest success rate, then fewest subtasks completed, then the first in task order.
+    worst = min(range(len(tasks)), key=lambda i: (tallies[i].success_rate, tallies[i].mean_completed, i))
+    rates = {_task_name(task, subtasks): tallies[i].success_rate for i, task in enumerate(tasks)}
+    return _result_from(
+        tallies[worst],
+        name,
+        length,
+        subtasks,
+        env_steps=steps,
+        episodes_run=total,
+        worst_task=tuple(subtasks[s] for s in tasks[worst]),
+        worst_task_success_rate=tallies[worst].success_rate,
+        task_success_rates=rates,
+        search={
+            "tasks": len(tasks),
+            "episodes_per_task": n_episodes,
+            "mean_task_success_rate": float(np.mean(list(rates.values()))),
+        },
+    )
+
+
+def _mcts(
+    policy,
+    pool,
+    adversary,
+    name,
+    length,
+    n_episodes,
+    search_sequence,
+    eval_sequence,
+    deterministic,
+    batch_size,
+    progress_bar,
+):
+    """UCT search for a failing task, then that task on fresh episodes."""
+    multitask = pool.multitask
+    search_seed = int(search_sequence.generate_state(1)[0])
+    with _progress(progress_bar, adversary.n_simulations, "MCTS search") as bar:
+        found = adversary.search(policy, pool, length, seed=search_seed, deterministic=deterministic, progress=bar)
+    tally = _Tally(multitask.num_subtasks, length)
+    seeds = _episode_seeds(eval_sequence, n_episodes)
+    requests = [EpisodeRequest({"task": found.task}, int(s)) for s in seeds]
+    with _progress(progress_bar, n_episodes, "MCTS task") as bar:
+        steps = run_episodes(
+            policy,
+            pool,
+            requests,
+            batch_size=min(batch_size, n_episodes),
+            deterministic=deterministic,
+            on_outcome=lambda r, o: tally.add(o),
+            progress=bar,
+        )
+    return _result_from(
+        tally,
+        name,
+        length,
+        multitask.subtasks,
+        env_steps=found.env_steps + steps,
+        episodes_run=found.simulations + tally.episodes,
+        worst_task=tuple(multitask.subtasks[s] for s in found.task),
+        worst_task_success_rate=tally.success_rate,
+        search={
+            "simulations": found.simulations,
+            "c": adversary.c,
+            "n_parallel": adversary.n_parallel,
+            "seed": adversary.seed if adversary.seed is not None else search_seed,
+            "failures": found.failures,
+            "failure_rate": found.failures / found.simulations,
+            "env_steps": found.env_steps,
+            "tree_size": found.tree_size,
+            "tree_depth": found.tree_depth,
+        },
+    )

@@ -1,0 +1,205 @@
+"""Learning curves in the paper's three panels, from :class:`~robust_options.eval.RobustEvalCallback` CSVs.
+
+The panels (paper, Figures 2 and 3): probability of completing the whole task against the random
+adversary, the same against the MCTS adversary, and the mean number of subtasks completed against
+the MCTS adversary, each against environment steps, as mean +- standard deviation over seeds.
+
+Runs of one method evaluated at the same steps are averaged step by step; runs evaluated at
+different steps are linearly interpolated onto the union of their steps, inside the range that all
+of them cover. The figure is drawn on a bare :class:`matplotlib.figure.Figure` rendered by the Agg
+(raster) or vector backends, so no global pyplot state or display is touched.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["PAPER_PANELS", "Curve", "Panel", "learning_curves", "load_eval_csv", "plot_learning_curves"]
+
+
+@dataclass(frozen=True)
+class Panel:
+    """One panel: the CSV column drawn, the y-axis label and the title."""
+
+    column: str
+    ylabel: str
+    title: str
+
+
+PAPER_PANELS: tuple[Panel, ...] = (
+    Panel("random_success_rate", "P(complete task)", "Success vs random adversary"),
+    Panel("mcts_success_rate", "P(complete task)", "Success vs MCTS adversary"),
+    Panel("mcts_mean_subtasks_completed", "subtasks completed", "Subtasks completed vs MCTS adversary"),
+)
+
+_FORMATS = (".png", ".pdf", ".svg")
+
+
+@dataclass(frozen=True)
+class Curve:
+    """A method's learning curve: ``mean`` and ``std`` over ``n_runs`` runs at each of ``steps``."""
+
+    steps: np.ndarray
+    mean: np.ndarray
+    std: np.ndarray
+    n_runs: int
+
+
+def load_eval_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """Read an evaluation CSV: column -> array (floats where the column is numeric), sorted by ``timesteps``."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such evaluation CSV")
+    with path.open(newline="") as handle:
+        reader = csv.DictReader(handle)
+        rows = list(reader)
+        columns = reader.fieldnames or []
+    if "timesteps" not in columns:
+        raise ValueError(f"{path}: an evaluation CSV needs a 'timesteps' column, found {columns}")
+    if not rows:
+        raise ValueError(f"{path}: the evaluation CSV has no rows")
+    data: dict[str, np.ndarray] = {}
+    for column in columns:
+        values = [row[column] for row in rows]
+        try:
+            data[column] = np.array([float(v) if v != "" else np.nan for v in values])
+        except ValueError:
+            data[column] = np.array(values, dtype=object)
+    order = np.argsort(data["timesteps"], kind="stable")
+    return {column: values[order] for column, values in data.items()}
+
+
+def _as_table(run: str | Path | Mapping[str, Any]) -> dict[str, np.ndarray]:
+    if isinstance(run, Mapping):
+        if "timesteps" not in run:
+            raise ValueError("a run given as a mapping needs a 'timesteps' entry")
+        return {k: np.asarray(v) for k, v in run.items()}
+    return load_eval_csv(run)
+
+
+def _curve(tables: Sequence[dict[str, np.ndarray]], column: str) -> Curve | None:
+    series = []
+    for table in tables:
+        if column not in table:
+            continue
+        steps = np.asarray(table["timesteps"], dtype=float)
+        values = np.asarray(table[column], dtype=float)
+        keep = np.isfinite(values)
+        if keep.any():
+            series.append((steps[keep], values[keep]))
+    if not series:
+        return None
+    if all(len(s) == len(series[0][0]) and np.array_equal(s, series[0][0]) for s, _ in series):
+        grid = series[0][0]
+        stacked = np.stack([v for _, v in series])
+    else:
+        start = max(s[0] for s, _ in series)
+        stop = min(s[-1] for s, _ in series)
+        if start > stop:
+            raise ValueError(f"{column}: the runs' evaluation steps do not overlap, so they cannot be averaged")
+        grid = np.unique(np.concatenate([s[(s >= start) & (s <= stop)] for s, _ in series]))
+        stacked = np.stack([np.interp(grid, s, v) for s, v in series])
+    return Curve(steps=grid, mean=stacked.mean(axis=0), std=stacked.std(axis=0), n_runs=len(series))
+
+
+def learning_curves(runs: Mapping[str, Sequence[str | Path | Mapping[str, Any]]], column: str) -> dict[str, Curve]:
+    """Per method, the mean and std over its runs of ``column`` against env steps.
+
+    Args:
+        runs: method label -> its runs (one per seed): CSV paths or already loaded tables.
+        column: the CSV column, e.g. ``"mcts_success_rate"``.
+
+    Methods whose runs lack the column are left out of the answer.
+    """
+    curves = {}
+    for label, method_runs in _check_runs(runs).items():
+        curve = _curve([_as_table(run) for run in method_runs], column)
+        if curve is not None:
+            curves[str(label)] = curve
+    return curves
+
+
+def plot_learning_curves(
+    runs: Mapping[str, Sequence[str | Path | Mapping[str, Any]]],
+    out: str | Path,
+    *,
+    panels: Sequence[Panel] = PAPER_PANELS,
+    title: str | None = None,
+    dpi: int = 150,
+) -> Path:
+    """Draw the learning curves of several methods x seeds as mean +- std, one panel per metric.
+
+    Args:
+        runs: method label -> its runs (CSV paths from :class:`RobustEvalCallback`, or tables).
+        out: the figure file; its suffix picks the format (``.png``, ``.pdf`` or ``.svg``).
+        panels: what to draw (default: the paper's three panels).
+        title: a figure title.
+        dpi: resolution of raster output.
+
+    Returns the path written. A panel whose column no run has says so instead of a curve.
+    """
+    from matplotlib.figure import Figure
+
+    out = Path(out)
+    if out.suffix.lower() not in _FORMATS:
+        raise ValueError(f"out: the figure must end in one of {_FORMATS}, got {out.name!r}")
+    if not panels:
+        raise ValueError("panels must name at least one panel")
+    tables = {label: [_as_table(run) for run in method_runs] for label, method_runs in _check_runs(runs).items()}
+    colours = {label: f"C{i % 10}" for i, label in enumerate(tables)}
+    figure = Figure(figsize=(4.6 * len(panels), 3.8), layout="constrained")
+    axes = figure.subplots(1, len(panels), squeeze=False)[0]
+    drawn = 0
+    for axis, panel in zip(axes, panels):
+        for label, method_tables in tables.items():
+            curve = _curve(method_tables, panel.column)
+            if curve is None:
+                continue
+            drawn += 1
+            colour = colours[label]
+            axis.plot(curve.steps, curve.mean, color=colour, label=f"{label} (n={curve.n_runs})")
+            axis.fill_between(
+                curve.steps, curve.mean - curve.std, curve.mean + curve.std, color=colour, alpha=0.2, linewidth=0
+            )
+        if not axis.lines:
+            axis.text(0.5, 0.5, f"no '{panel.column}' column", ha="center", va="center", transform=axis.transAxes)
+        axis.set_title(panel.title, fontsize=10)
+        axis.set_xlabel("environment steps")
+        axis.set_ylabel(panel.ylabel)
+        if panel.column.endswith("success_rate"):
+            axis.set_ylim(-0.02, 1.02)
+        else:
+            # A curve at 0 (options that fail at once) must stay visible above the axis line.
+            top = max(axis.get_ylim()[1], 1.0)
+            axis.set_ylim(-0.02 * top, 1.02 * top)
+        axis.grid(alpha=0.3)
+        axis.ticklabel_format(axis="x", style="sci", scilimits=(0, 4))
+    if drawn == 0:
+        raise ValueError(f"none of the runs has any of the columns {[p.column for p in panels]}")
+    handles, labels = [], []
+    for axis in axes:
+        for handle, label in zip(*axis.get_legend_handles_labels()):
+            if label not in labels:
+                handles.append(handle)
+                labels.append(label)
+    figure.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 6), frameon=False)
+    if title:
+        figure.suptitle(title)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(out, dpi=dpi)
+    return out
+
+
+def _check_runs(runs: Any) -> Mapping[str, Sequence[Any]]:
+    if not isinstance(runs, Mapping) or not runs:
+        raise ValueError("runs must map at least one method label to its runs")
+    for label, method_runs in runs.items():
+        if isinstance(method_runs, (str, Path)) or not method_runs:
+            raise ValueError(f"runs[{label!r}] must be a non-empty sequence of runs (CSV paths or tables)")
+    return runs

@@ -1,0 +1,294 @@
+"""The robust-options command line: help, argument errors (exit code 2) and a train/evaluate/plot round trip."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from robust_options.algos.registry import ALGORITHMS, AlgorithmSpec
+from robust_options.cli import SHORT_ENV_NAMES, main, parse_assignment
+
+TINY_SAC = ["--set", "learning_starts=50", "--set", "batch_size=32", "--set", "policy_kwargs={'net_arch': [32, 32]}"]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread():
+    """Tiny networks train fastest on one thread (and much faster than on two busy cores); restored after."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def run_cli(argv, capsys):
+    """Run ``main(argv)``; return (exit code, stdout, stderr)."""
+    try:
+        code = main(argv)
+    except SystemExit as exit_:
+        code = exit_.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize("command", [[], ["train"], ["evaluate"], ["plot"], ["list"]])
+def test_help_everywhere(command, capsys):
+    code, out, _ = run_cli([*command, "--help"], capsys)
+    assert code == 0
+    assert out.startswith("usage: robust-options")
+    if command == ["train"]:
+        assert "--algo" in out and "sac" in out and "--set KEY=VALUE" in out
+
+
+def test_console_script_is_installed():
+    executable = shutil.which("robust-options")
+    command = [executable] if executable else [sys.executable, "-m", "robust_options.cli"]
+    done = subprocess.run([*command, "--help"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and "train" in done.stdout and "evaluate" in done.stdout
+
+
+def test_list_shows_the_registry_and_envs(capsys):
+    code, out, _ = run_cli(["list"], capsys)
+    assert code == 0
+    assert "sac" in out
+    for short, env_id in SHORT_ENV_NAMES.items():
+        assert short in out and env_id in out
+
+
+def test_parse_assignment():
+    assert parse_assignment("learning_rate=1e-3") == ("learning_rate", 1e-3)
+    assert parse_assignment("policy_kwargs={'net_arch': [64, 64]}") == ("policy_kwargs", {"net_arch": [64, 64]})
+    assert parse_assignment("ent_coef=auto") == ("ent_coef", "auto")
+    assert parse_assignment("train_freq=(1, 'step')") == ("train_freq", (1, "step"))
+    for bad in ("no_equals", "=1", "two words=1"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_assignment(bad)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["train", "moon", "--algo", "sac", "--steps", "10"], "unknown environment 'moon'"),
+        (["train", "rooms", "--algo", "ppo2", "--steps", "10"], "invalid choice: 'ppo2'"),
+        (["train", "rooms", "--algo", "sac", "--steps", "0"], "must be at least 1"),
+        (["train", "rooms", "--algo", "sac", "--steps", "ten"], "expected a positive integer"),
+        (["train", "rooms", "--algo", "sac", "--steps", "10", "--set", "lr"], "expected key=value"),
+        (
+            ["train", "rooms", "--algo", "sac", "--steps", "10", "--eval-adversaries", "random,oracle"],
+            "comma-separated list",
+        ),
+        (
+            ["train", "rooms", "--algo", "sac", "--steps", "10", "--set", "no_such_hyperparameter=1"],
+            "could not build sac",
+        ),
+        (["evaluate", "/nonexistent/run"], "has no run.json"),
+        (["plot", "/nonexistent/run", "--out", "x.png"], "neither a run directory"),
+        (["frobnicate"], "invalid choice"),
+        ([], "required"),
+    ],
+)
+def test_bad_arguments_exit_with_code_2(argv, message, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(argv, capsys)
+    assert code == 2
+    assert message in err
+    assert "Traceback" not in err
+
+
+@pytest.fixture(scope="module")
+def trained_runs(tmp_path_factory):
+    """Two tiny SAC runs on Rooms (seeds 0 and 1), trained through the CLI."""
+    root = tmp_path_factory.mktemp("runs")
+    runs = []
+    for seed in (0, 1):
+        out = root / f"rooms_sac_s{seed}"
+        code = main(
+            [
+                "train",
+                "rooms",
+                "--algo",
+                "sac",
+                "--steps",
+                "300",
+                "--seed",
+                str(seed),
+                "--out",
+                str(out),
+                *TINY_SAC,
+                "--eval-freq",
+                "150",
+                "--eval-episodes",
+                "4",
+                "--eval-length",
+                "2",
+                "--mcts-simulations",
+                "10",
+                "--checkpoint-freq",
+                "100",
+                "--no-progress",
+            ]
+        )
+        assert code == 0
+        runs.append(out)
+    return runs
+
+
+def test_train_writes_the_run_directory(trained_runs):
+    out = trained_runs[0]
+    run = json.loads((out / "run.json").read_text())
+    assert run["env_id"] == "RobustRooms-v0" and run["algo"] == "sac" and run["seed"] == 0
+    assert run["steps"] == 300 and run["num_timesteps"] == 300 and run["status"] == "finished"
+    assert run["hyperparameters"]["learning_starts"] == 50
+    assert run["hyperparameters"]["learning_rate"] == 1e-2  # the registry's Rooms default, not overridden
+    assert run["hyperparameters"]["policy_kwargs"] == {"net_arch": [32, 32]}
+    assert run["version"] == run["versions"]["robust_options"]
+    assert run["eval"]["length"] == 2 and run["eval"]["adversaries"] == ["random", "mcts"]
+    assert (out / "model.zip").is_file()
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
+        "model_100_steps.zip",
+        "model_200_steps.zip",
+        "model_300_steps.zip",
+    ]
+    with open(out / "eval.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert [int(r["timesteps"]) for r in rows] == [150, 300]
+    assert run["final_evaluation"]["timesteps"] == 300
+
+
+def test_train_refuses_to_overwrite_a_run(trained_runs, capsys):
+    code, _, err = run_cli(["train", "rooms", "--algo", "sac", "--steps", "10", "--out", str(trained_runs[0])], capsys)
+    assert code == 2 and "--overwrite" in err
+
+
+def test_evaluate_prints_a_table_and_writes_json(trained_runs, capsys, tmp_path):
+    out = tmp_path / "result.json"
+    code, stdout, _ = run_cli(
+        [
+            "evaluate",
+            str(trained_runs[0]),
+            "--adversary",
+            "random",
+            "--length",
+            "2",
+            "--episodes",
+            "10",
+            "--seed",
+            "3",
+            "--json",
+            str(out),
+            "--no-progress",
+        ],
+        capsys,
+    )
+    assert code == 0
+    assert "P(complete task)" in stdout and "mean subtasks completed" in stdout
+    result = json.loads(out.read_text())
+    assert result["adversary"] == "random" and result["n_episodes"] == 10 and result["length"] == 2
+    assert result["algo"] == "sac" and result["seed"] == 3
+
+    code, stdout, _ = run_cli(
+        [
+            "evaluate",
+            str(trained_runs[0]),
+            "--adversary",
+            "exhaustive",
+            "--length",
+            "2",
+            "--episodes",
+            "2",
+            "--no-progress",
+        ],
+        capsys,
+    )
+    assert code == 0 and "worst task" in stdout
+    exhaustive = json.loads((trained_runs[0] / "evaluation_exhaustive.json").read_text())
+    assert len(exhaustive["task_success_rates"]) == 9
+
+    code, stdout, _ = run_cli(
+        [
+            "evaluate",
+            str(trained_runs[0]),
+            "--adversary",
+            "mcts",
+            "--length",
+            "2",
+            "--episodes",
+            "3",
+            "--simulations",
+            "12",
+            "--model",
+            str(trained_runs[0] / "checkpoints" / "model_100_steps.zip"),
+            "--no-progress",
+        ],
+        capsys,
+    )
+    assert code == 0
+    mcts = json.loads((trained_runs[0] / "evaluation_mcts.json").read_text())
+    assert mcts["search"]["simulations"] == 12 and mcts["model"].endswith("model_100_steps.zip")
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--length", "0"], "must be at least 1"),
+        (["--adversary", "oracle"], "invalid choice: 'oracle'"),
+        (["--adversary", "exhaustive", "--length", "12"], "exceed max_tasks"),
+        (["--model", "/nonexistent.zip"], "no model file"),
+    ],
+)
+def test_evaluate_bad_arguments(trained_runs, extra, message, capsys):
+    code, _, err = run_cli(["evaluate", str(trained_runs[0]), *extra, "--no-progress"], capsys)
+    assert code == 2 and message in err and "Traceback" not in err
+
+
+def test_plot_groups_runs_by_algorithm(trained_runs, capsys, tmp_path):
+    figure = tmp_path / "curves.png"
+    code, stdout, _ = run_cli(["plot", *map(str, trained_runs), "--out", str(figure), "--title", "tiny"], capsys)
+    assert code == 0 and "sac (2 runs)" in stdout
+    assert figure.read_bytes().startswith(b"\x89PNG")
+    code, _, err = run_cli(["plot", str(trained_runs[0]), "--out", str(tmp_path / "curves.gif")], capsys)
+    assert code == 2 and "must end in one of" in err
+
+
+def test_algorithms_registered_at_run_time_are_accepted(monkeypatch, tmp_path, capsys):
+    sac = ALGORITHMS["sac"]
+    monkeypatch.setitem(
+        ALGORITHMS,
+        "sac_copy",
+        AlgorithmSpec(
+            name="sac_copy", description="a second name for SAC", make=sac.make, load=sac.load, defaults=sac.defaults
+        ),
+    )
+    code, out, _ = run_cli(["train", "--help"], capsys)
+    assert "sac_copy" in out
+    run_dir = tmp_path / "copy"
+    code, _, _ = run_cli(
+        [
+            "train",
+            "RobustRooms-v0",
+            "--algo",
+            "SAC_COPY",
+            "--steps",
+            "60",
+            "--out",
+            str(run_dir),
+            *TINY_SAC,
+            "--eval-freq",
+            "0",
+            "--checkpoint-freq",
+            "0",
+            "--no-progress",
+        ],
+        capsys,
+    )
+    assert code == 0
+    run = json.loads((run_dir / "run.json").read_text())
+    assert run["algo"] == "sac_copy" and not (run_dir / "eval.csv").exists()
+    assert not (run_dir / "checkpoints").exists()

@@ -1,0 +1,123 @@
+"""Learning curves from evaluation CSV logs: mean and std over seeds, and the three-panel figure."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from robust_options.eval import PAPER_PANELS, learning_curves, load_eval_csv, plot_learning_curves
+
+COLUMNS = ("random_success_rate", "mcts_success_rate", "mcts_mean_subtasks_completed")
+
+
+def write_csv(path, steps, values: dict[str, list[float]], extra_text_column=True):
+    columns = ["timesteps", *values]
+    if extra_text_column:
+        columns.append("mcts_worst_task")
+    with open(path, "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(columns)
+        for i, step in enumerate(steps):
+            row = [step, *(values[c][i] for c in values)]
+            if extra_text_column:
+                row.append("left-right-up")
+            writer.writerow(row)
+    return path
+
+
+@pytest.fixture
+def logs(tmp_path):
+    """Two methods x three seeds, with known values: method b is method a + 0.1 * seed."""
+    steps = [0, 1000, 2000, 3000]
+    runs = {"rosac": [], "sac": []}
+    for seed in range(3):
+        base = np.array([0.0, 0.3, 0.6, 0.9])
+        runs["rosac"].append(
+            write_csv(
+                tmp_path / f"rosac_{seed}.csv",
+                steps,
+                {
+                    "random_success_rate": list(base),
+                    "mcts_success_rate": list(base * 0.5 + 0.05 * seed),
+                    "mcts_mean_subtasks_completed": list(base * 5),
+                },
+            )
+        )
+        runs["sac"].append(
+            write_csv(
+                tmp_path / f"sac_{seed}.csv",
+                steps,
+                {
+                    "random_success_rate": list(base * 0 + 0.1 * seed),
+                    "mcts_success_rate": [0.0] * 4,
+                    "mcts_mean_subtasks_completed": [1.0, 1.0, 2.0, 2.0],
+                },
+            )
+        )
+    return runs
+
+
+def test_load_eval_csv_sorts_by_steps_and_keeps_text(tmp_path):
+    path = write_csv(tmp_path / "log.csv", [200, 100], {"random_success_rate": [0.5, 0.25]})
+    table = load_eval_csv(path)
+    assert table["timesteps"].tolist() == [100.0, 200.0]
+    assert table["random_success_rate"].tolist() == [0.25, 0.5]
+    assert table["mcts_worst_task"].tolist() == ["left-right-up"] * 2
+
+
+def test_mean_and_std_over_seeds(logs):
+    curves = learning_curves(logs, "mcts_success_rate")
+    per_seed = np.array([[0.0, 0.15, 0.3, 0.45]]) + 0.05 * np.arange(3)[:, None]
+    np.testing.assert_allclose(curves["rosac"].mean, per_seed.mean(axis=0))
+    np.testing.assert_allclose(curves["rosac"].std, per_seed.std(axis=0))
+    assert curves["rosac"].n_runs == 3
+    np.testing.assert_array_equal(curves["rosac"].steps, [0, 1000, 2000, 3000])
+    sac = learning_curves(logs, "random_success_rate")["sac"]
+    np.testing.assert_allclose(sac.mean, [0.1] * 4)
+    np.testing.assert_allclose(sac.std, [np.std([0.0, 0.1, 0.2])] * 4)
+
+
+def test_runs_at_different_steps_are_interpolated_on_their_common_range(tmp_path):
+    a = write_csv(tmp_path / "a.csv", [0, 100, 200], {"random_success_rate": [0.0, 1.0, 1.0]})
+    b = write_csv(tmp_path / "b.csv", [50, 150, 250], {"random_success_rate": [0.0, 0.0, 1.0]})
+    curve = learning_curves({"m": [a, b]}, "random_success_rate")["m"]
+    np.testing.assert_array_equal(curve.steps, [50, 100, 150, 200])
+    # Interpolated at 50, 100, 150, 200: a = 0.5, 1, 1, 1 and b = 0, 0, 0, 0.5.
+    np.testing.assert_allclose(curve.mean, [0.25, 0.5, 0.5, 0.75])
+    np.testing.assert_allclose(curve.std, [0.25, 0.5, 0.5, 0.25])
+    c = write_csv(tmp_path / "c.csv", [500, 600], {"random_success_rate": [0.0, 0.0]})
+    with pytest.raises(ValueError, match="do not overlap"):
+        learning_curves({"m": [a, c]}, "random_success_rate")
+
+
+@pytest.mark.parametrize("suffix", [".png", ".pdf", ".svg"])
+def test_three_panel_figure_from_csv_logs(logs, tmp_path, suffix):
+    out = plot_learning_curves(logs, tmp_path / "figures" / f"curves{suffix}", title="Rooms")
+    data = out.read_bytes()
+    magic = {".png": b"\x89PNG", ".pdf": b"%PDF", ".svg": b"<?xml"}[suffix]
+    assert data.startswith(magic) and len(data) > 5_000
+    assert [p.column for p in PAPER_PANELS] == list(COLUMNS)
+
+
+def test_missing_columns_and_bad_input(logs, tmp_path):
+    only_random = write_csv(tmp_path / "r.csv", [0, 10], {"random_success_rate": [0.0, 1.0]}, False)
+    out = plot_learning_curves({"random only": [only_random]}, tmp_path / "partial.png")
+    assert out.stat().st_size > 5_000
+    assert learning_curves({"random only": [only_random]}, "mcts_success_rate") == {}
+    nothing = write_csv(tmp_path / "n.csv", [0], {"other": [1.0]}, False)
+    with pytest.raises(ValueError, match="none of the runs has any of the columns"):
+        plot_learning_curves({"x": [nothing]}, tmp_path / "none.png")
+    with pytest.raises(ValueError, match=r"must end in one of"):
+        plot_learning_curves(logs, tmp_path / "curves.jpg")
+    with pytest.raises(ValueError, match="at least one method"):
+        plot_learning_curves({}, tmp_path / "curves.png")
+    with pytest.raises(ValueError, match="non-empty sequence"):
+        learning_curves({"a": []}, "random_success_rate")
+    no_steps = tmp_path / "bad.csv"
+    no_steps.write_text("step,random_success_rate\n0,1\n")
+    with pytest.raises(ValueError, match="'timesteps' column"):
+        load_eval_csv(no_steps)
+    with pytest.raises(ValueError, match="no such evaluation CSV"):
+        load_eval_csv(tmp_path / "missing.csv")
