@@ -115,7 +115,19 @@ def _make_rosac(cls_name: str):
     return make, load
 
 
-# ROSAC resolves the paper's per-env defaults itself (robust_options.algos.rosac.PAPER_HYPERPARAMETERS).
+def _rosac_defaults() -> dict[str, dict[str, Any]]:
+    """The paper's per-env settings, as ROSAC resolves them itself (one source: PAPER_HYPERPARAMETERS)."""
+    from robust_options.algos.rosac import PAPER_HYPERPARAMETERS
+
+    return {
+        env_id: {
+            **{k: v for k, v in values.items() if k != "net_arch"},
+            "policy_kwargs": {"net_arch": values["net_arch"]},
+        }
+        for env_id, values in PAPER_HYPERPARAMETERS.items()
+    }
+
+
 register_algorithm(
     AlgorithmSpec(
         name="rosac",
@@ -123,6 +135,7 @@ register_algorithm(
         "epsilon-greedy adversary (0.15)",
         make=_make_rosac("ROSAC")[0],
         load=_make_rosac("ROSAC")[1],
+        defaults=_rosac_defaults(),
     )
 )
 register_algorithm(
@@ -131,5 +144,6 @@ register_algorithm(
         description="ROSAC_a ablation: ROSAC with a uniformly random training adversary (epsilon = 1)",
         make=_make_rosac("ROSAC_a")[0],
         load=_make_rosac("ROSAC_a")[1],
+        defaults=_rosac_defaults(),
     )
 )
