@@ -162,7 +162,8 @@ class MultiTaskPolicy(BasePolicy):
         net_arch: hidden sizes shared by actor and critics (``[64, 64]``), or ``dict(pi=[...], qf=[...])``.
         activation_fn: activation between layers (SAC's default ``ReLU``).
         n_critics: critics per subtask (twin: 2).
-        optimizer_class, optimizer_kwargs: the optimiser of actor and critic (Adam).
+        optimizer_class, optimizer_kwargs: the optimiser of actor and critic (Adam, fused unless
+            ``optimizer_kwargs`` says ``fused`` or ``foreach``).
         use_sde: must be False (SB3 passes it to every SAC policy).
     """
 
@@ -212,6 +213,9 @@ class MultiTaskPolicy(BasePolicy):
         )
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
+        if optimizer_class is th.optim.Adam and not {"fused", "foreach"} & set(self.optimizer_kwargs):
+            # One fused kernel per step instead of a loop over the (few, large) stacked tensors.
+            self.optimizer_kwargs = {**self.optimizer_kwargs, "fused": True}
         self.actor.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
         self.critic.optimizer = self.optimizer_class(
             self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs

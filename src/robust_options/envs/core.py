@@ -530,8 +530,10 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
         self._on_step(previous, action, info)
         if info.get("next_subtask") is not None:
             self._on_jump()
-        if info["subtask_completed"] and info["next_subtask"] is None:
-            observation = info["completion_observation"]  # task over, or awaiting the adversary
+        if info["subtask_completed"]:
+            # No jump (task over, or awaiting the adversary), or the jump's observation, already computed.
+            nxt = info["next_subtask"]
+            observation = info["completion_observation"] if nxt is None else info["candidate_observations"][nxt]
         else:
             observation = self._observe(state, observed_subtask)
         return self._dict_observation(observation, observed_subtask), float(reward), terminated, truncated, info
