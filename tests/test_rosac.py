@@ -412,3 +412,15 @@ def test_training_on_the_stagewise_game_equals_training_on_the_env():
         for field in ("observations", "next_observations", "rewards", "terminals", "completed"):
             np.testing.assert_array_equal(getattr(other.replay_buffer, field), getattr(on_env.replay_buffer, field))
     assert isinstance(on_game.get_env().get_attr("adversary")[0], EpsilonGreedyAdversary)
+
+
+def test_short_learn_on_f110_end_to_end():
+    from robust_options.eval import evaluate
+
+    model = small_rosac("RobustF110-v0", learning_starts=100, batch_size=8)
+    assert not model.replay_buffer.relabel  # the walls differ per segment: no relabelling functions
+    assert model.policy.actor.latent.net[0].weight.shape == (5, 1081, 16)
+    model.learn(300)
+    assert model.num_timesteps == 300
+    result = evaluate(model, "RobustF110-v0", "random", length=2, n_episodes=4, seed=0, progress_bar=False)
+    assert result.episodes_run == 4 and 0.0 <= result.success_rate <= 1.0
