@@ -319,7 +319,6 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
 
         self.observation_space = spaces.Dict({"observation": observation_space, "subtask": spaces.Discrete(k)})
         self.action_space = action_space
-        self._inner_space = observation_space
         self._adversary: Adversary = RandomAdversary() if adversary is None else _check_adversary(adversary)
 
         # Episode state; reset() fills it in.
@@ -475,7 +474,6 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
         self.episode_steps += 1
         terminated = bool(crashed)
         info: dict[str, Any] = {"subtask_completed": False, "crashed": bool(crashed)}
-        observed_subtask = subtask
 
         if not crashed and self._is_complete(state, subtask):
             reward += self.completion_bonus
@@ -512,7 +510,6 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
                     nxt = self._validate_choice(adversary.choose(context), subtask)
                     info["next_subtask"] = nxt
                     state = candidates[nxt]
-                    observed_subtask = nxt
                     self.current_subtask = nxt
                     self.history.append(nxt)
 
@@ -533,10 +530,10 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
         if info["subtask_completed"]:
             # No jump (task over, or awaiting the adversary), or the jump's observation, already computed.
             nxt = info["next_subtask"]
-            observation = info["completion_observation"] if nxt is None else info["candidate_observations"][nxt]
+            observation = info["completion_observation"] if nxt is None else info["candidate_observations"][nxt].copy()
         else:
-            observation = self._observe(state, observed_subtask)
-        return self._dict_observation(observation, observed_subtask), float(reward), terminated, truncated, info
+            observation = self._observe(state, subtask)
+        return self._dict_observation(observation, self.current_subtask), float(reward), terminated, truncated, info
 
     def choose_next_subtask(self, subtask: int | str) -> tuple[dict[str, Any], dict[str, Any]]:
         """Apply an external adversary's choice after a completion; return ``(observation, info)``.
