@@ -1,20 +1,46 @@
-"""Learning algorithms for robust options, and the registry the CLI and benchmarks use."""
+"""Learning algorithms for robust options, and the registry the CLI and benchmarks use.
 
-from robust_options.algos.buffers import MultiTaskBatch, MultiTaskReplayBuffer
-from robust_options.algos.policies import MultiTaskPolicy
-from robust_options.algos.registry import ALGORITHMS, AlgorithmSpec, get_algorithm, register_algorithm
-from robust_options.algos.rosac import PAPER_HYPERPARAMETERS, ROSAC, EpsilonGreedyAdversary, ROSAC_a
+Names are imported on first use, so that ``robust_options.algos.tabular`` (numpy and scipy only)
+loads without torch and Stable-Baselines3, e.g. in its worker processes.
+"""
 
-__all__ = [
-    "ALGORITHMS",
-    "PAPER_HYPERPARAMETERS",
-    "ROSAC",
-    "AlgorithmSpec",
-    "EpsilonGreedyAdversary",
-    "MultiTaskBatch",
-    "MultiTaskPolicy",
-    "MultiTaskReplayBuffer",
-    "ROSAC_a",
-    "get_algorithm",
-    "register_algorithm",
-]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "ALGORITHMS": "registry",
+    "AlgorithmSpec": "registry",
+    "get_algorithm": "registry",
+    "register_algorithm": "registry",
+    "MultiTaskBatch": "buffers",
+    "MultiTaskReplayBuffer": "buffers",
+    "MultiTaskPolicy": "policies",
+    "PAPER_HYPERPARAMETERS": "rosac",
+    "ROSAC": "rosac",
+    "ROSAC_a": "rosac",
+    "EpsilonGreedyAdversary": "rosac",
+    "PolicySnapshot": "rosac",
+    "TabularResult": "tabular",
+    "async_value_iteration": "tabular",
+    "bellman_operator": "tabular",
+    "evaluate_options": "tabular",
+    "extend_values": "tabular",
+    "robust_q_learning": "tabular",
+    "value_iteration": "tabular",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'robust_options.algos' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"robust_options.algos.{_EXPORTS[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import importlib
+from typing import Any
+
 import gymnasium as gym
 
 from robust_options.envs.core import (
@@ -18,8 +21,21 @@ from robust_options.envs.core import (
 from robust_options.envs.game import StagewiseGame
 from robust_options.envs.rooms import RoomsEnv
 
+# Imported on first use: the F1/10th and finite modules compile numba kernels or need scipy.
+_LAZY_EXPORTS = {
+    "F110Env": "f110",
+    "FiniteMultiTaskEnv": "finite",
+    "FiniteMultiTaskMDP": "finite",
+    "GridRoomsEnv": "finite",
+    "build_grid_rooms": "finite",
+    "random_finite_mdp": "finite",
+    "OptionsView": "game",
+    "SubtaskMDP": "wrappers",
+}
+
 __all__ = [
     "ENV_IDS",
+    *_LAZY_EXPORTS,
     "Adversary",
     "AdversaryContext",
     "ExternalAdversary",
@@ -41,6 +57,14 @@ ENV_IDS: dict[str, str] = {
     "RobustGridRooms-v0": "robust_options.envs.finite:GridRoomsEnv",
     "RobustF110-v0": "robust_options.envs.f110:F110Env",
 }
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _LAZY_EXPORTS:
+        raise AttributeError(f"module 'robust_options.envs' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"robust_options.envs.{_LAZY_EXPORTS[name]}"), name)
+    globals()[name] = value
+    return value
 
 
 def register_envs() -> None:
