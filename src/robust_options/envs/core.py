@@ -42,6 +42,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import logger, spaces
 
+from robust_options.envs.rendering import HumanWindow
+
 StateT = TypeVar("StateT")
 
 __all__ = [
@@ -258,7 +260,8 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
         render_mode: ``"rgb_array"``, ``"human"`` or ``None``.
     """
 
-    metadata: dict[str, Any] = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+    # Envs that draw frames (override ``_draw``) declare ["rgb_array", "human"].
+    metadata: dict[str, Any] = {"render_modes": [], "render_fps": 10}
 
     def __init__(
         self,
@@ -334,6 +337,8 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
         # Candidates of a completion whose next subtask an ExternalAdversary has yet to choose.
         self._pending: tuple[int, list[StateT]] | None = None
         self._episode_over = False
+        self._trace: list[tuple[float, float]] = []
+        self._window: HumanWindow | None = None
 
     # ---------------------------------------------------------------- structure
     @property
@@ -385,13 +390,58 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
         return [self._jump(state, completed, nxt) for nxt in range(self.num_subtasks)]
 
     def _on_reset(self) -> None:
-        """Called after a reset has set the episode state (e.g. to start a render trace)."""
+        """Called after a reset has set the episode state."""
 
     def _on_step(self, previous: StateT, action: Any, info: dict[str, Any]) -> None:
-        """Called at the end of every step, before any jump (e.g. to extend a render trace)."""
+        """Called at the end of every step, before any jump (``self.trace`` already ends where the step did)."""
 
     def _on_jump(self) -> None:
-        """Called after the state jumped into the next subtask (e.g. to restart a render trace)."""
+        """Called after the state jumped into the next subtask."""
+
+    # ---------------------------------------------------------------- rendering
+    def _draw(self) -> np.ndarray:
+        """The ``(H, W, 3)`` uint8 frame of the current situation (``self.trace``: the path in this subtask).
+
+        Envs that declare render modes in ``metadata`` override it.
+        """
+        raise RuntimeError(f"{type(self).__name__} declares render modes but does not draw frames (override _draw)")
+
+    def _trace_point(self, state: StateT) -> tuple[float, float] | None:
+        """Where ``state`` is drawn on the path (``None``: the env draws no path)."""
+        return None
+
+    @property
+    def trace(self) -> list[tuple[float, float]]:
+        """The path drawn for the current subtask: the points since the last jump (recorded when rendering)."""
+        return self._trace
+
+    def _restart_trace(self) -> None:
+        self._trace = []
+        self._extend_trace(self.state)
+
+    def _extend_trace(self, state: StateT) -> None:
+        if self.render_mode is not None:
+            point = self._trace_point(state)
+            if point is not None:
+                self._trace.append((float(point[0]), float(point[1])))
+
+    def render(self) -> np.ndarray | None:
+        """The frame (``"rgb_array"``), or show it in a window (``"human"``), or nothing (no ``render_mode``)."""
+        if self.render_mode is None:
+            return None
+        frame = self._draw()
+        if self.render_mode == "human":
+            if self._window is None:
+                self._window = HumanWindow(type(self).__name__, self.metadata.get("render_fps", 10))
+            self._window.show(frame)
+            return None
+        return frame
+
+    def close(self) -> None:
+        """Close the human-mode window, if any."""
+        if self._window is not None:
+            self._window.close()
+            self._window = None
 
     # ---------------------------------------------------------------- Gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -451,7 +501,10 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
         self.episode_steps = 0
         self._pending = None
         self._episode_over = False
+        self._restart_trace()
         self._on_reset()
+        if self.render_mode == "human":
+            self.render()
         info: dict[str, Any] = {"subtasks_completed": 0}
         return self._dict_observation(self._observe(state, subtask), subtask), info
 
@@ -470,6 +523,7 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
         previous = self.state
         subtask = self.current_subtask
         state, reward, crashed = self._transition(previous, action, subtask)
+        step_end = state  # where the step ended, before any jump
         self.steps_in_subtask += 1
         self.episode_steps += 1
         terminated = bool(crashed)
@@ -524,9 +578,13 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
             info["is_success"] = False
         info["subtasks_completed"] = self.subtasks_completed
         self._episode_over = terminated or truncated
+        self._extend_trace(step_end)
         self._on_step(previous, action, info)
         if info.get("next_subtask") is not None:
+            self._restart_trace()
             self._on_jump()
+        if self.render_mode == "human":
+            self.render()
         if info["subtask_completed"]:
             # No jump (task over, or awaiting the adversary), or the jump's observation, already computed.
             nxt = info["next_subtask"]
@@ -549,7 +607,10 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
         self.current_subtask = nxt
         self.history.append(nxt)
         info = {"subtasks_completed": self.subtasks_completed, "next_subtask": nxt}
+        self._restart_trace()
         self._on_jump()
+        if self.render_mode == "human":
+            self.render()
         return self._dict_observation(self._observe(self.state, nxt), nxt), info
 
     @property

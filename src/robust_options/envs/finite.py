@@ -57,7 +57,7 @@ import scipy.sparse as sp
 from gymnasium import spaces
 
 from robust_options.envs.core import Adversary, MultiTaskEnv, parse_subtask
-from robust_options.envs.rendering import Canvas, HumanWindow
+from robust_options.envs.rendering import Canvas
 
 __all__ = [
     "GRID_ROOMS_SUBTASKS",
@@ -751,7 +751,6 @@ class FiniteMultiTaskEnv(MultiTaskEnv[int]):
                 )
         self._start_weights = weights
         self.render_size = int(render_size)
-        self._window: HumanWindow | None = None
 
     # ------------------------------------------------------------------ hooks
     def _sample_initial_state(self, subtask: int) -> int:
@@ -789,26 +788,6 @@ class FiniteMultiTaskEnv(MultiTaskEnv[int]):
         return np.int64(state)
 
     # ------------------------------------------------------------------ rendering
-    def _on_reset(self) -> None:
-        if self.render_mode == "human":
-            self.render()
-
-    def _on_step(self, previous: int, action: Any, info: dict[str, Any]) -> None:
-        if self.render_mode == "human":
-            self.render()
-
-    def render(self) -> np.ndarray | None:
-        """Draw the states (and, for grid worlds, the geometry), the current subtask's exits and the agent."""
-        if self.render_mode is None:
-            return None
-        frame = self._draw()
-        if self.render_mode == "human":
-            if self._window is None:
-                self._window = HumanWindow(type(self).__name__, self.metadata["render_fps"])
-            self._window.show(frame)
-            return None
-        return frame
-
     def _draw(self) -> np.ndarray:
         """States as squares in rows, final states of the current subtask in its colour."""
         columns = math.ceil(math.sqrt(self.mdp.num_states))
@@ -824,12 +803,6 @@ class FiniteMultiTaskEnv(MultiTaskEnv[int]):
             state = int(self.state)
             canvas.circle((state % columns + 0.5, rows - 1 - state // columns + 0.5), 0.3, _COLORS["agent"])
         return canvas.image
-
-    def close(self) -> None:
-        """Close the human-mode window, if any."""
-        if self._window is not None:
-            self._window.close()
-            self._window = None
 
 
 class GridRoomsEnv(FiniteMultiTaskEnv):
@@ -886,22 +859,10 @@ class GridRoomsEnv(FiniteMultiTaskEnv):
             render_mode=render_mode,
             render_size=render_size,
         )
-        self._trace: list[tuple[float, float]] = []
 
-    def _on_reset(self) -> None:
-        if self.render_mode is not None:
-            self._trace = [tuple(self.world.cell_centres[self.state])]
-        super()._on_reset()
-
-    def _on_step(self, previous: int, action: Any, info: dict[str, Any]) -> None:
-        if self.render_mode is not None:
-            end = int(info["completion_observation"]) if info["subtask_completed"] else self.state
-            self._trace.append(tuple(self.world.cell_centres[end]))
-        super()._on_step(previous, action, info)
-
-    def _on_jump(self) -> None:
-        if self.render_mode is not None:
-            self._trace = [tuple(self.world.cell_centres[self.state])]
+    def _trace_point(self, state: int) -> tuple[float, float]:
+        x, y = self.world.cell_centres[int(state)]
+        return float(x), float(y)
 
     def _draw(self) -> np.ndarray:
         """The room's cells, walls, obstacle, exits (in the subtasks' colours), start cells and the agent's path."""
@@ -923,6 +884,6 @@ class GridRoomsEnv(FiniteMultiTaskEnv):
             canvas.lines(np.array([[x0, y0]]), np.array([[x1, y1]]), _COLORS["obstacle"], width)
         if self.state is not None:
             canvas.fill_rect(-bound, _HALF_CELL, -_HALF_CELL, bound, _SUBTASK_COLORS[self.current_subtask])
-            canvas.polyline(self._trace, (30, 30, 30), max(1.0, width / 2))
+            canvas.polyline(self.trace, (30, 30, 30), max(1.0, width / 2))
             canvas.circle(world.cell_centres[int(self.state)], max(0.2, half * 0.6), _COLORS["agent"])
         return canvas.image

@@ -57,7 +57,7 @@ import numpy as np
 from gymnasium import spaces
 
 from robust_options.envs.core import Adversary, MultiTaskEnv
-from robust_options.envs.rendering import Canvas, HumanWindow
+from robust_options.envs.rendering import Canvas
 
 __all__ = ["ROOM_SUBTASKS", "RoomsEnv", "RoomsSubtaskFunctions"]
 
@@ -338,8 +338,6 @@ class RoomsEnv(MultiTaskEnv[np.ndarray]):
         )
         self._subtask_functions = RoomsSubtaskFunctions(self.completion_bonus)
         self.render_size = int(render_size)
-        self._trace: list[tuple[float, float]] = []
-        self._window: HumanWindow | None = None
 
     @property
     def subtask_functions(self) -> RoomsSubtaskFunctions:
@@ -390,36 +388,8 @@ class RoomsEnv(MultiTaskEnv[np.ndarray]):
         return (state / OBSERVATION_SCALE).astype(np.float32)
 
     # ------------------------------------------------------------------ rendering
-    def _on_reset(self) -> None:
-        if self.render_mode is not None:
-            self._trace = [(float(self.state[0]), float(self.state[1]))]
-        if self.render_mode == "human":
-            self.render()
-
-    def _on_step(self, previous: np.ndarray, action: Any, info: dict[str, Any]) -> None:
-        if self.render_mode is None:
-            return
-        # The state may already be in the next room; the move itself ended at the exit.
-        end = info["completion_observation"] * OBSERVATION_SCALE if info["subtask_completed"] else self.state
-        self._trace.append((float(end[0]), float(end[1])))
-        if self.render_mode == "human":
-            self.render()
-
-    def _on_jump(self) -> None:
-        if self.render_mode is not None:
-            self._trace = [(float(self.state[0]), float(self.state[1]))]
-
-    def render(self) -> np.ndarray | None:
-        """Draw the room, walls, obstacle, exits and the robot's path in this room."""
-        if self.render_mode is None:
-            return None
-        frame = self._draw()
-        if self.render_mode == "human":
-            if self._window is None:
-                self._window = HumanWindow("RobustRooms", self.metadata["render_fps"])
-            self._window.show(frame)
-            return None
-        return frame
+    def _trace_point(self, state: np.ndarray) -> tuple[float, float]:
+        return float(state[0]), float(state[1])
 
     def _draw(self) -> np.ndarray:
         margin = 0.5
@@ -441,12 +411,6 @@ class RoomsEnv(MultiTaskEnv[np.ndarray]):
         if self.state is not None:
             current = self.subtasks[self.current_subtask]
             canvas.fill_rect(-HALF_CELL - margin, HALF_CELL, -HALF_CELL, HALF_CELL + margin, _COLORS[current])
-            canvas.polyline(self._trace, _COLORS["path"], max(1.0, width / 2))
+            canvas.polyline(self.trace, _COLORS["path"], max(1.0, width / 2))
             canvas.circle(self.state, 0.2, _COLORS["robot"])
         return canvas.image
-
-    def close(self) -> None:
-        """Close the human-mode window, if any."""
-        if self._window is not None:
-            self._window.close()
-            self._window = None

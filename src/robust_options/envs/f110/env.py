@@ -72,7 +72,7 @@ from robust_options.envs.f110.segments import (
     pack_completion_regions,
     pack_walls,
 )
-from robust_options.envs.rendering import Canvas, HumanWindow
+from robust_options.envs.rendering import Canvas
 
 __all__ = ["COMPLETION_BONUS", "CRASH_REWARD", "PROGRESS_GAIN", "STEP_REWARD", "F110Env", "jump_pose"]
 
@@ -213,10 +213,7 @@ class F110Env(MultiTaskEnv[np.ndarray]):
         self._sin_angles = np.sin(angles)
         self.render_size = int(render_size)
         self.render_beams = int(render_beams)
-        self._trace: list[tuple[float, float]] = []
         self._crash_point: tuple[float, float] | None = None
-        self._step_end: np.ndarray | None = None  # where the last step ended, before any jump
-        self._window: HumanWindow | None = None
 
     # ------------------------------------------------------------------ public helpers
     def scan(self, state: Sequence[float], subtask: int | str) -> np.ndarray:
@@ -288,8 +285,7 @@ class F110Env(MultiTaskEnv[np.ndarray]):
         x, y, speed, heading, reward, crashed = _drive(
             state[0], state[1], state[2], state[3], steering, throttle, _WALLS[subtask], goal[0], goal[1]
         )
-        self._step_end = np.array([x, y, speed, heading])
-        return self._step_end, reward, crashed
+        return np.array([x, y, speed, heading]), reward, crashed
 
     def _is_complete(self, state: np.ndarray, subtask: int) -> bool:
         return bool(in_region(state[0], state[1], _COMPLETION[subtask]))
@@ -306,39 +302,15 @@ class F110Env(MultiTaskEnv[np.ndarray]):
         return out
 
     # ------------------------------------------------------------------ rendering
+    def _trace_point(self, state: np.ndarray) -> tuple[float, float]:
+        return float(state[0]), float(state[1])
+
     def _on_reset(self) -> None:
-        if self.render_mode is not None:
-            self._trace = [(float(self.state[0]), float(self.state[1]))]
-            self._crash_point = None
-        if self.render_mode == "human":
-            self.render()
+        self._crash_point = None
 
     def _on_step(self, previous: np.ndarray, action: Any, info: dict[str, Any]) -> None:
-        if self.render_mode is None:
-            return
-        # On completion the state may already be in the next segment; the step itself ended in this one.
-        end = (float(self._step_end[0]), float(self._step_end[1]))
-        self._trace.append(end)
-        if info["crashed"]:
-            self._crash_point = end
-        if self.render_mode == "human":
-            self.render()
-
-    def _on_jump(self) -> None:
-        if self.render_mode is not None:
-            self._trace = [(float(self.state[0]), float(self.state[1]))]
-
-    def render(self) -> np.ndarray | None:
-        """Draw the current segment, its completion region, the car, its path here and its LiDAR rays."""
-        if self.render_mode is None:
-            return None
-        frame = self._draw()
-        if self.render_mode == "human":
-            if self._window is None:
-                self._window = HumanWindow("RobustF110", self.metadata["render_fps"])
-            self._window.show(frame)
-            return None
-        return frame
+        if info["crashed"] and self.trace:
+            self._crash_point = self.trace[-1]
 
     def _draw(self) -> np.ndarray:
         subtask = self.current_subtask if self.state is not None else 0
@@ -364,7 +336,7 @@ class F110Env(MultiTaskEnv[np.ndarray]):
             angles = heading + self.beam_angles[picked]
             ends = np.stack([x + ranges[picked] * np.cos(angles), y + ranges[picked] * np.sin(angles)], axis=1)
             canvas.lines(np.repeat([[x, y]], len(picked), axis=0), ends, _COLORS["ray"], 1.0)
-        canvas.polyline(self._trace, _COLORS["path"], max(1.0, width / 2))
+        canvas.polyline(self.trace, _COLORS["path"], max(1.0, width / 2))
         canvas.circle((x, y), 0.15, _COLORS["car"])
         canvas.lines(
             np.array([[x, y]]),
@@ -375,9 +347,3 @@ class F110Env(MultiTaskEnv[np.ndarray]):
         if self._crash_point is not None:
             canvas.circle(self._crash_point, 0.25, _COLORS["crash"])
         return canvas.image
-
-    def close(self) -> None:
-        """Close the human-mode window, if any."""
-        if self._window is not None:
-            self._window.close()
-            self._window = None
