@@ -1,0 +1,148 @@
+"""MultiTaskReplayBuffer: storage, eviction, candidate slots, balanced sampling, relabelling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from robust_options.algos.buffers import MultiTaskReplayBuffer
+from robust_options.envs.rooms import RoomsEnv
+
+
+class NearExitRooms(RoomsEnv):
+    """Starts one step from the exit, so random actions complete subtasks often."""
+
+    def _sample_initial_state(self, subtask):
+        return np.array([[-4.6, 0.5], [4.6, -0.5], [0.5, 4.6]][subtask]) + self.np_random.uniform(-0.2, 0.2, 2)
+
+
+def feed(buffer: MultiTaskReplayBuffer, env: RoomsEnv, steps: int, seed: int = 0) -> list[dict]:
+    """Step ``env`` with random actions, adding each step as SB3's off-policy loop does; return the rows."""
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    rows = []
+    for _ in range(steps):
+        action = rng.uniform(-1, 1, 2).astype(np.float32)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+        if done:
+            info = {**info, "TimeLimit.truncated": truncated and not terminated}
+        batched = lambda o: {k: np.asarray(v)[None] for k, v in o.items()}  # noqa: E731
+        buffer.add(batched(obs), batched(next_obs), action[None], np.array([reward]), np.array([done]), [info])
+        rows.append({"obs": obs, "next": next_obs, "reward": reward, "terminated": terminated, "info": info})
+        obs = env.reset()[0] if done else next_obs
+    return rows
+
+
+def make_buffer(size: int, relabel: bool = False) -> tuple[MultiTaskReplayBuffer, RoomsEnv]:
+    env = NearExitRooms(max_episode_steps=8)
+    buffer = MultiTaskReplayBuffer(
+        size,
+        env.observation_space,
+        env.action_space,
+        device="cpu",
+        subtask_functions=env.subtask_functions if relabel else None,
+    )
+    return buffer, env
+
+
+def test_rows_store_the_pre_jump_next_observation_and_the_candidates_of_completions():
+    buffer, env = make_buffer(500)
+    rows = feed(buffer, env, 300)
+    completed = [i for i, r in enumerate(rows) if r["info"]["subtask_completed"]]
+    assert len(completed) > 15
+    for i in completed:
+        info = rows[i]["info"]
+        np.testing.assert_array_equal(buffer.next_observations[i], info["completion_observation"])
+        slot = buffer.slots[i]
+        np.testing.assert_array_equal(buffer.candidate_observations[slot], info["candidate_observations"])
+        np.testing.assert_array_equal(buffer.candidate_allowed[slot], info["allowed_next_subtasks"])
+        assert not buffer.terminals[i]
+    others = sorted(set(range(300)) - set(completed))
+    assert all(buffer.slots[i] == -1 for i in others)
+    crashes = [i for i, r in enumerate(rows) if r["info"]["crashed"]]
+    assert crashes and all(buffer.terminals[i] for i in crashes)
+    truncations = [i for i, r in enumerate(rows) if r["info"].get("TimeLimit.truncated")]
+    assert truncations and not any(buffer.terminals[i] for i in truncations)
+    assert buffer.candidate_rows_in_use() == len(completed)
+
+
+def test_wrapping_evicts_rows_and_recycles_candidate_slots():
+    buffer, env = make_buffer(64)
+    feed(buffer, env, 1000)
+    assert buffer.full and buffer.size() == 64
+    live_completed = np.flatnonzero(buffer.completed)
+    slots = buffer.slots[live_completed]
+    assert (slots >= 0).all() and len(set(slots.tolist())) == len(slots)  # one distinct slot per live completion
+    assert (buffer.slots[~buffer.completed] == -1).all()
+    assert buffer.candidate_rows_in_use() == len(live_completed)
+    assert len(buffer.candidate_observations) == 16  # never grew: slots were recycled
+    # Each subtask's index holds exactly its rows.
+    for k in range(3):
+        members = set(buffer._index.members[k, : buffer._index.count[k]].tolist())
+        assert members == set(np.flatnonzero(buffer.subtasks == k).tolist())
+
+
+def test_candidate_store_grows_and_keeps_its_contents():
+    buffer, env = make_buffer(2000)
+    rows = feed(buffer, env, 400)
+    completed = [i for i, r in enumerate(rows) if r["info"]["subtask_completed"]]
+    assert len(completed) > 16 and len(buffer.candidate_observations) >= len(completed)
+    for i in completed:
+        np.testing.assert_array_equal(
+            buffer.candidate_observations[buffer.slots[i]], rows[i]["info"]["candidate_observations"]
+        )
+
+
+def test_sampling_is_balanced_and_within_each_subtask():
+    buffer, env = make_buffer(500)
+    feed(buffer, env, 400)
+    np.random.seed(0)  # noqa: NPY002 - the buffer samples from the global generator, as SB3 does
+    rows = buffer.sample_rows(64)
+    assert rows.shape == (3, 64)
+    for k in range(3):
+        assert (buffer.subtasks[rows[k]] == k).all()
+    batch = buffer.sample_subtasks(32)
+    assert batch.observations.shape == (3, 32, 2) and batch.actions.shape == (3, 32, 2)
+    assert batch.rewards.shape == (3, 32) and batch.weights.tolist() == [1.0, 1.0, 1.0]
+    m = int(batch.completed.sum())
+    assert batch.candidate_observations.shape == (m, 3, 2) and batch.completed_index.shape == (m,)
+
+
+def test_subtasks_without_rows_get_zero_weight():
+    successors = np.array([[True, False, False], [True, True, True], [True, True, True]])
+    env = NearExitRooms(max_episode_steps=8, initial_subtask=0, successors=successors)
+    buffer = MultiTaskReplayBuffer(200, env.observation_space, env.action_space, device="cpu")
+    feed(buffer, env, 100)
+    assert buffer.rows_available().tolist()[1:] == [0, 0]
+    assert buffer.sample_subtasks(8).weights.tolist() == [1.0, 0.0, 0.0]
+
+
+def test_relabelled_rows_agree_with_the_stored_ones_for_their_own_subtask():
+    plain, env = make_buffer(500)
+    relabelled = MultiTaskReplayBuffer(
+        500, env.observation_space, env.action_space, device="cpu", subtask_functions=env.subtask_functions
+    )
+    feed(plain, NearExitRooms(max_episode_steps=8), 400, seed=1)
+    feed(relabelled, NearExitRooms(max_episode_steps=8), 400, seed=1)
+    rows = np.stack([np.flatnonzero(plain.subtasks == k)[:50] for k in range(3)])
+    a, b = plain.batch_from_rows(rows), relabelled.batch_from_rows(rows)
+    np.testing.assert_allclose(b.rewards.numpy(), a.rewards.numpy(), atol=1e-4)
+    np.testing.assert_array_equal(b.completed.numpy(), a.completed.numpy())
+    np.testing.assert_allclose(b.candidate_observations.numpy(), a.candidate_observations.numpy(), atol=1e-6)
+    np.testing.assert_array_equal(b.candidate_allowed.numpy(), a.candidate_allowed.numpy())
+    # With relabelling every row (whose state is not final for k) can train every subtask k.
+    assert (relabelled.rows_available() >= 395).all()
+
+
+def test_bad_buffer_arguments_raise():
+    env = RoomsEnv()
+    with pytest.raises(ValueError, match="optimize_memory_usage"):
+        MultiTaskReplayBuffer(10, env.observation_space, env.action_space, optimize_memory_usage=True)
+    with pytest.raises(ValueError, match="Dict"):
+        MultiTaskReplayBuffer(10, env.action_space, env.action_space)
+    buffer = MultiTaskReplayBuffer(10, env.observation_space, env.action_space, device="cpu")
+    with pytest.raises(ValueError, match="empty"):
+        buffer.sample_subtasks(4)
+    with pytest.raises(TypeError, match="sample_subtasks"):
+        buffer.sample(4)
