@@ -98,8 +98,8 @@ def robustness(steps: int, seeds: list[int], episodes: int) -> dict:
                 "method": name, "seed": seed, "steps": steps, "train_time_s": train_time,
                 "worst_case_success": worst.worst_task_success_rate,
                 "worst_task": list(worst.worst_task) if worst.worst_task is not None else None,
-                "exhaustive_mean_success": worst.success_rate,
-                "exhaustive_mean_subtasks": worst.mean_subtasks_completed,
+                "worst_task_subtasks": worst.mean_subtasks_completed,  # exhaustive: on the worst task
+                "mean_success_over_tasks": worst.search["mean_task_success_rate"],
                 "random_success": rand.success_rate,
                 "random_mean_subtasks": rand.mean_subtasks_completed,
             }
@@ -110,7 +110,8 @@ def robustness(steps: int, seeds: list[int], episodes: int) -> dict:
         mine = [r for r in rows if r["method"] == name]
         summary[name] = {
             key: {"mean": statistics.fmean(r[key] for r in mine), "per_seed": [round(r[key], 3) for r in mine]}
-            for key in ("worst_case_success", "exhaustive_mean_subtasks", "random_success", "random_mean_subtasks")
+            for key in ("worst_case_success", "worst_task_subtasks", "mean_success_over_tasks", "random_success",
+                        "random_mean_subtasks")
         }
     return {
         "benchmark": f"robustness on RobustRooms-v0 after {steps} env steps (exhaustive: 243 tasks x {episodes})",
@@ -154,13 +155,16 @@ def main() -> None:
         seeds = args.seeds[:1] if args.quick else args.seeds
         result = robustness(steps, seeds, 2 if args.quick else args.episodes)
         lines = [f"# ROSAC vs SAC robustness on RobustRooms-v0 ({steps:,} env steps, seeds {seeds})", "",
-                 "| method | worst-case success (exhaustive) | mean subtasks (exhaustive) | success vs random "
-                 "| subtasks vs random |", "|---|---|---|---|---|"]
+                 f"Exhaustive adversary: all 243 tasks of 5 subtasks, {args.episodes} episodes each (same start "
+                 "states for every task). Random adversary: 100 episodes. Means over seeds, per seed in brackets.", "",
+                 "| method | worst-task success | subtasks on the worst task | mean success over all tasks "
+                 "| success vs random | subtasks vs random |", "|---|---|---|---|---|---|"]
         for name, s in result["summary"].items():
             lines.append(
                 f"| {name} | {s['worst_case_success']['mean']:.2f} {s['worst_case_success']['per_seed']} | "
-                f"{s['exhaustive_mean_subtasks']['mean']:.2f} | {s['random_success']['mean']:.2f} | "
-                f"{s['random_mean_subtasks']['mean']:.2f} |"
+                f"{s['worst_task_subtasks']['mean']:.2f} | {s['mean_success_over_tasks']['mean']:.2f} "
+                f"{s['mean_success_over_tasks']['per_seed']} | {s['random_success']['mean']:.2f} "
+                f"{s['random_success']['per_seed']} | {s['random_mean_subtasks']['mean']:.2f} |"
             )
         write("rosac_robustness" if not args.quick else "rosac_robustness_quick", result, lines)
 

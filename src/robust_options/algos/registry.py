@@ -7,6 +7,7 @@ paper's hyperparameters per env id (``../shared/REFERENCE.md``), so ``robust-opt
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -101,49 +102,76 @@ register_algorithm(
 )
 
 
-def _make_rosac(cls_name: str):
-    def make(env: Any, *, seed: int | None = None, verbose: int = 0, **kwargs: Any) -> Any:
-        from robust_options.algos import rosac
+def _algorithm(module: str, cls_name: str, policy: str | None = None):
+    """``make`` and ``load`` of ``robust_options.algos.<module>.<cls_name>``, imported on first use."""
 
-        return getattr(rosac, cls_name)("MultiTaskPolicy", env, seed=seed, verbose=verbose, **kwargs)
+    def cls() -> Any:
+        return getattr(importlib.import_module(f"robust_options.algos.{module}"), cls_name)
+
+    def make(env: Any, *, seed: int | None = None, verbose: int = 0, **kwargs: Any) -> Any:
+        args = (policy, env) if policy is not None else (env,)
+        return cls()(*args, seed=seed, verbose=verbose, **kwargs)
 
     def load(path: str, env: Any = None) -> Any:
-        from robust_options.algos import rosac
-
-        return getattr(rosac, cls_name).load(path, env=env)
+        return cls().load(path, env=env)
 
     return make, load
 
 
-def _rosac_defaults() -> dict[str, dict[str, Any]]:
-    """The paper's per-env settings, as ROSAC resolves them itself (one source: PAPER_HYPERPARAMETERS)."""
-    from robust_options.algos.rosac import PAPER_HYPERPARAMETERS
-
+def _paper_defaults(module: str, table: str) -> dict[str, dict[str, Any]]:
+    """A per-env hyperparameter table of ``module`` (the one the algorithm resolves itself), in ``make``'s terms."""
+    values_by_env = getattr(importlib.import_module(f"robust_options.algos.{module}"), table)
     return {
         env_id: {
             **{k: v for k, v in values.items() if k != "net_arch"},
             "policy_kwargs": {"net_arch": values["net_arch"]},
         }
-        for env_id, values in PAPER_HYPERPARAMETERS.items()
+        for env_id, values in values_by_env.items()
     }
 
 
-register_algorithm(
-    AlgorithmSpec(
-        name="rosac",
-        description="Robust Option SAC (paper Algorithm 2): min over next subtasks in the target, "
-        "epsilon-greedy adversary (0.15)",
-        make=_make_rosac("ROSAC")[0],
-        load=_make_rosac("ROSAC")[1],
-        defaults=_rosac_defaults(),
-    )
-)
-register_algorithm(
-    AlgorithmSpec(
-        name="rosac_a",
-        description="ROSAC_a ablation: ROSAC with a uniformly random training adversary (epsilon = 1)",
-        make=_make_rosac("ROSAC_a")[0],
-        load=_make_rosac("ROSAC_a")[1],
-        defaults=_rosac_defaults(),
-    )
-)
+for _name, _module, _cls, _policy, _table, _description in (
+    (
+        "rosac",
+        "rosac",
+        "ROSAC",
+        "MultiTaskPolicy",
+        "PAPER_HYPERPARAMETERS",
+        "Robust Option SAC (paper Algorithm 2): min over next subtasks in the target, epsilon-greedy adversary (0.15)",
+    ),
+    (
+        "rosac_a",
+        "rosac",
+        "ROSAC_a",
+        "MultiTaskPolicy",
+        "PAPER_HYPERPARAMETERS",
+        "ROSAC_a ablation: ROSAC with a uniformly random training adversary (epsilon = 1)",
+    ),
+    (
+        "arosac",
+        "arosac",
+        "AROSAC",
+        None,
+        "AROSAC_HYPERPARAMETERS",
+        "Asynchronous ROSAC (paper Algorithm 3): one SAC per subtask on its subtask MDP, robust completion reward "
+        "from the previous iteration's values, DAgger start states, subtasks in parallel",
+    ),
+    (
+        "dagger",
+        "arosac",
+        "DAGGER",
+        None,
+        "AROSAC_HYPERPARAMETERS",
+        "DAGGER baseline: AROSAC's per-subtask training with the plain completion reward",
+    ),
+    (
+        "naive",
+        "arosac",
+        "NAIVE",
+        None,
+        "AROSAC_HYPERPARAMETERS",
+        "NAIVE baseline: per-subtask SAC, plain completion reward, hand-chosen start states, no D",
+    ),
+):
+    _make, _load = _algorithm(_module, _cls, _policy)
+    register_algorithm(AlgorithmSpec(_name, _description, _make, _load, defaults=_paper_defaults(_module, _table)))

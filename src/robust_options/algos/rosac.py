@@ -58,7 +58,7 @@ GENERIC_HYPERPARAMETERS: dict[str, Any] = dict(
 )
 
 
-def _env_id(env: Any) -> str | None:
+def env_id(env: Any) -> str | None:
     """The registered id of ``env`` (a string, a Gymnasium env or a VecEnv), if it has one."""
     if isinstance(env, str):
         return env.split(":")[-1]
@@ -211,7 +211,7 @@ class ROSAC(SAC):
 
         if isinstance(getattr(env, "unwrapped", None), StagewiseGame):
             env = OptionsView(env)  # play the options agent; answer the adversary's turns ourselves
-        defaults = PAPER_HYPERPARAMETERS.get(_env_id(env) or "", GENERIC_HYPERPARAMETERS)
+        defaults = PAPER_HYPERPARAMETERS.get(env_id(env) or "", GENERIC_HYPERPARAMETERS)
         policy_kwargs = dict(policy_kwargs or {})
         policy_kwargs.setdefault("net_arch", list(defaults["net_arch"]))
         replay_buffer_class = replay_buffer_class or MultiTaskReplayBuffer

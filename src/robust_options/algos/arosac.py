@@ -1,0 +1,642 @@
+"""AROSAC (paper, Algorithm 3) and its baselines DAGGER and NAIVE: one SAC per subtask, trained in parallel.
+
+Each iteration of :class:`AROSAC`:
+
+1. freezes a value estimate V~ from the current actors and target critics of every subtask
+   (``V~(o, k) = min_i Q_targ_i(o, a~; k) - alpha_k log pi_k(a~ | o)``, ``a~ ~ pi_k``);
+2. trains every subtask's SAC for ``steps_per_iteration`` steps on its subtask MDP ``M_sigma^V~``
+   (:class:`~robust_options.envs.wrappers.SubtaskMDP`), all subtasks in parallel
+   (:mod:`robust_options.algos.parallel`): an episode ends at completion, paying the env's reward
+   (completion bonus B included) plus ``gamma * min over allowed sigma' of V~(s''_sigma', sigma')``,
+   or at a crash, and is truncated at the subtask time limit;
+3. copies the trained weights into the stacked :class:`~robust_options.algos.policies.MultiTaskPolicy`
+   (so ``predict``, V~, save/load and the evaluation code work as for ROSAC), then runs
+   ``n_rollouts`` whole-task rollouts of the options against a uniformly random adversary and
+   adds the state where each subtask started to that subtask's initial-state set D (DAgger
+   aggregation); resets of the subtask MDPs draw from D with probability ``initial_state_mix``,
+   else from the env's start distribution.
+
+:class:`DAGGER` is the same with the plain completion reward; :class:`NAIVE` has the plain reward,
+no D and no rollouts, and starts every episode from the env's hand-chosen distribution
+(``env.unwrapped.sample_naive_initial_state``).
+
+Design decisions:
+
+* **One SAC per subtask for the whole run.** Algorithm 3 initialises the networks and one replay
+  buffer per subtask once and keeps them across iterations; so does this code: each subtask's SB3
+  ``SAC`` (networks, target networks, Adam state, replay buffer) lives in a long-lived worker
+  (subtask ``k`` on worker ``k % n_workers``) and is never shipped. At the start of an iteration
+  the stored completing steps are relabelled with the new frozen V~
+  (``relabel_completions=True``), so the buffer holds samples of the current subtask MDP.
+* **Determinism.** The training of subtask ``k`` in iteration ``i`` is seeded from
+  ``(seed, i, k)`` and runs on one thread, and the rollouts from ``(seed, i)``; the result is the
+  same for 1 or more workers and for every backend.
+* **Env steps** (``num_timesteps``) count every environment transition used for training: the
+  SAC steps of all subtasks plus the whole-task rollout steps that feed D.
+* **Callbacks** see each iteration when it has finished: ``num_timesteps`` advances by the
+  iteration's steps, then ``callback.on_step()`` is called once per step (so an SB3
+  ``CheckpointCallback``'s step frequency keeps its meaning and a ``RobustEvalCallback`` labels its
+  evaluation with the steps actually used). Training stops after the iteration in which a
+  callback returned ``False``.
+* **Saving.** ``save`` stores every subtask's networks (the MultiTaskPolicy), D, the entropy
+  coefficients and the counters; like SB3 it leaves the replay buffers out, so training a loaded
+  model starts each SAC afresh from the saved networks with an empty buffer and new optimisers.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import pickle
+import time
+from typing import Any, ClassVar, TypeVar
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from torch import nn
+
+from robust_options.algos.parallel import BACKENDS, Backend, RayBackend, make_backend
+from robust_options.algos.policies import MultiTaskPolicy, check_multitask_spaces
+from robust_options.algos.rosac import env_id
+from robust_options.algos.subtask_training import (
+    PolicySpec,
+    TrainerConfig,
+    load_multitask_weights,
+    multitask_weights,
+    value_payload,
+)
+from robust_options.envs.core import get_multitask_env
+
+__all__ = ["AROSAC", "AROSAC_HYPERPARAMETERS", "DAGGER", "NAIVE", "EnvFactory"]
+
+SelfAROSAC = TypeVar("SelfAROSAC", bound="AROSAC")
+
+# The paper's SAC settings for AROSAC, DAGGER and NAIVE (../shared/REFERENCE.md): batch per
+# subtask SAC; F1/10th's entropy weight is the reference code's 0.06 (the paper says 0.03).
+AROSAC_HYPERPARAMETERS: dict[str, dict[str, Any]] = {
+    "RobustRooms-v0": dict(learning_rate=1e-2, ent_coef=0.05, batch_size=100, net_arch=[64, 64]),
+    "RobustF110-v0": dict(learning_rate=1e-3, ent_coef=0.06, batch_size=128, net_arch=[128, 128]),
+}
+# Other envs: SB3's SAC defaults.
+GENERIC_HYPERPARAMETERS: dict[str, Any] = dict(learning_rate=3e-4, ent_coef="auto", batch_size=256, net_arch=[256, 256])
+
+# Roles in the seed derivation, so no two uses of the base seed share a stream.
+_SEED_SAC_INIT, _SEED_TRAIN, _SEED_ROLLOUT = 0, 1, 2
+
+
+def derived_seed(seed: int, *key: int) -> int:
+    """A 32-bit seed for one use of the base ``seed`` (e.g. ``(role, iteration, subtask)``)."""
+    return int(np.random.SeedSequence(entropy=int(seed), spawn_key=tuple(int(k) for k in key)).generate_state(1)[0])
+
+
+class EnvFactory:
+    """Builds fresh copies of the multi-task env, in this process or a worker's; picklable.
+
+    Made from an env id (``gym.make(env_id, **kwargs)`` in each process) or from an env instance
+    (a pickled copy of the multi-task env under its wrappers, so constructor arguments and later
+    attribute changes both carry over).
+    """
+
+    def __init__(self, env_id: str | None = None, kwargs: dict[str, Any] | None = None, prototype: bytes | None = None):
+        if (env_id is None) == (prototype is None):
+            raise ValueError("EnvFactory needs exactly one of env_id and prototype")
+        self.env_id = env_id
+        self.kwargs = dict(kwargs or {})
+        self.prototype = prototype
+
+    @classmethod
+    def from_env(cls, env: GymEnv | str) -> EnvFactory:
+        """A factory for ``env``: an env id, a multi-task env (wrapped or not), or a ``DummyVecEnv`` of one."""
+        if isinstance(env, str):
+            return cls(env_id=env)
+        if isinstance(env, DummyVecEnv):
+            return cls.from_env(env.envs[0])
+        if isinstance(env, VecEnv):
+            spec = env.get_attr("spec", indices=[0])[0]
+            if spec is None:
+                raise TypeError("env: a VecEnv other than DummyVecEnv needs registered envs (made by gym.make)")
+            return cls(env_id=spec.id, kwargs=dict(spec.kwargs))
+        if not isinstance(env, gym.Env):
+            raise TypeError(f"env must be an env id, a gymnasium env or a VecEnv, got {type(env).__name__}")
+        multitask = get_multitask_env(env)
+        try:
+            prototype = pickle.dumps(multitask)
+        except Exception as error:
+            raise TypeError(
+                f"env: could not copy {type(multitask).__name__} for the workers ({error}); pass an env id instead"
+            ) from error
+        return cls(prototype=prototype)
+
+    def __call__(self) -> gym.Env:
+        """A new env."""
+        if self.env_id is not None:
+            import robust_options  # noqa: F401  (registers the envs in a fresh process)
+
+            return gym.make(self.env_id, **self.kwargs)
+        return pickle.loads(self.prototype)
+
+    def __repr__(self) -> str:
+        return f"EnvFactory(env_id={self.env_id!r})" if self.env_id else "EnvFactory(<copy of an env>)"
+
+
+def _default_workers(num_subtasks: int) -> int:
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(num_subtasks, cpus))
+
+
+def _positive_int(value: Any, name: str, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        rule = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+        raise ValueError(f"{name} must be {rule}, got {value!r}")
+    return int(value)
+
+
+def _probability(value: Any, name: str, open_low: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    if not (0.0 < value <= 1.0 if open_low else 0.0 <= value <= 1.0):
+        raise ValueError(f"{name} must lie in {'(0, 1]' if open_low else '[0, 1]'}, got {value!r}")
+    return float(value)
+
+
+def _initial_ent_coef(ent_coef: float | str) -> float:
+    """The entropy coefficient SB3's SAC starts from (``"auto"``: 1, ``"auto_<x>"``: x)."""
+    if isinstance(ent_coef, str):
+        if not ent_coef.startswith("auto"):
+            raise ValueError(f"ent_coef must be a non-negative float, 'auto' or 'auto_<init>', got {ent_coef!r}")
+        value = float(ent_coef.split("_")[1]) if "_" in ent_coef else 1.0
+        if value <= 0:
+            raise ValueError(f"the initial value of ent_coef must be positive, got {value}")
+        return value
+    if isinstance(ent_coef, bool) or not isinstance(ent_coef, (int, float, np.floating)) or not ent_coef >= 0:
+        raise ValueError(f"ent_coef must be a non-negative float, 'auto' or 'auto_<init>', got {ent_coef!r}")
+    return float(ent_coef)
+
+
+class AROSAC(BaseAlgorithm):
+    """Asynchronous Robust Option SAC (paper, Algorithm 3), with an SB3-style API; see the module docstring.
+
+    Args:
+        env: a multi-task env with a Box action space (instance, id, or a ``DummyVecEnv`` of one).
+        steps_per_iteration: N, SAC steps per subtask per iteration (paper: 10,000).
+        n_workers: parallel workers (default: ``min(K, CPUs)``, the cluster's CPUs for Ray; 1 for
+            ``"sequential"``). Results do not depend on it.
+        backend: ``"process"`` (local processes), ``"ray"`` (a Ray cluster) or ``"sequential"``
+            (in this process); see :mod:`robust_options.algos.parallel`.
+        n_rollouts: whole-task rollouts against a random adversary after each iteration, whose
+            subtask start states grow D (paper: 100).
+        initial_state_mix: probability that a subtask MDP's reset draws from D (paper: 0.75).
+        learning_rate, batch_size, ent_coef: ``None`` takes the paper's values for the registered
+            benchmark envs (:data:`AROSAC_HYPERPARAMETERS`), else SB3's SAC defaults; the learning
+            rate must be a constant; ``ent_coef`` a float or ``"auto"``/``"auto_<init>"``.
+        buffer_size, learning_starts, tau, gamma, train_freq, gradient_steps, target_entropy: each
+            subtask SAC's (SB3 names; ``learning_starts`` counts each subtask's own steps, once).
+        relabel_completions: recompute the stored completion rewards with each new frozen V~.
+        rollout_deterministic: act with the mean action in the D rollouts (default: sampled, as the
+            options explore).
+        ray_address: the Ray cluster for ``backend="ray"`` (``None``: see
+            :class:`~robust_options.algos.parallel.RayBackend`).
+        policy: ``"MultiTaskPolicy"``; ``policy_kwargs``: ``net_arch`` (default: the paper's hidden
+            sizes for the env), ``activation_fn``, ``n_critics``.
+        seed: the base seed (``None``: drawn at random, then fixed and saved).
+        device: of the MultiTaskPolicy in this process (workers always train on the CPU).
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MultiTaskPolicy": MultiTaskPolicy}
+    policy: MultiTaskPolicy
+    #: the completion reward of the subtask MDPs: "robust" (+ gamma * min V~) or "plain".
+    completion_bonus: ClassVar[str] = "robust"
+    #: where subtask MDP episodes start: "env" (D mixed with the env's distribution) or "naive".
+    start_distribution: ClassVar[str] = "env"
+
+    def __init__(
+        self,
+        env: GymEnv | str | None,
+        steps_per_iteration: int = 10_000,
+        n_workers: int | None = None,
+        backend: str = "process",
+        n_rollouts: int = 100,
+        initial_state_mix: float = 0.75,
+        learning_rate: float | None = None,
+        batch_size: int | None = None,
+        ent_coef: float | str | None = None,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 1_000,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int = 1,
+        gradient_steps: int = 1,
+        target_entropy: float | str = "auto",
+        relabel_completions: bool = True,
+        rollout_deterministic: bool = False,
+        ray_address: str | None = None,
+        policy: str | type[MultiTaskPolicy] = "MultiTaskPolicy",
+        policy_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "cpu",
+        _init_setup_model: bool = True,
+    ) -> None:
+        if isinstance(env, VecEnv) and env.num_envs != 1:
+            raise ValueError(
+                f"env: {type(self).__name__} takes one env (its workers make their own), got {env.num_envs}"
+            )
+        defaults = AROSAC_HYPERPARAMETERS.get(env_id(env) or "", GENERIC_HYPERPARAMETERS)
+        learning_rate = defaults["learning_rate"] if learning_rate is None else learning_rate
+        if callable(learning_rate) or isinstance(learning_rate, bool) or not isinstance(learning_rate, (int, float)):
+            raise ValueError(
+                f"learning_rate must be a positive number (each iteration's SAC run would restart a schedule), "
+                f"got {learning_rate!r}"
+            )
+        if not learning_rate > 0:
+            raise ValueError(f"learning_rate must be positive, got {learning_rate}")
+        source = env
+        super().__init__(
+            policy,
+            env,
+            learning_rate=float(learning_rate),
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=False,
+            seed=seed,
+            supported_action_spaces=(spaces.Box,),
+        )
+        self.steps_per_iteration = _positive_int(steps_per_iteration, "steps_per_iteration")
+        self.n_rollouts = _positive_int(n_rollouts, "n_rollouts", minimum=0)
+        if self.start_distribution == "naive" and self.n_rollouts:
+            raise ValueError(f"n_rollouts: {type(self).__name__} has no initial-state set D, so it takes no rollouts")
+        self.initial_state_mix = _probability(initial_state_mix, "initial_state_mix")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        self.backend = backend
+        self.n_workers = None if n_workers is None else _positive_int(n_workers, "n_workers")
+        self.ray_address = ray_address
+        self.batch_size = _positive_int(defaults["batch_size"] if batch_size is None else batch_size, "batch_size")
+        self.ent_coef = defaults["ent_coef"] if ent_coef is None else ent_coef
+        _initial_ent_coef(self.ent_coef)
+        self.buffer_size = _positive_int(buffer_size, "buffer_size")
+        self.learning_starts = _positive_int(learning_starts, "learning_starts", minimum=0)
+        self.tau = _probability(tau, "tau", open_low=True)
+        if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0.0 < gamma < 1.0:
+            raise ValueError(f"gamma must lie in (0, 1), got {gamma!r}")
+        self.gamma = float(gamma)
+        self.train_freq = _positive_int(train_freq, "train_freq")
+        self.gradient_steps = _positive_int(gradient_steps, "gradient_steps")
+        self.target_entropy = target_entropy
+        self.relabel_completions = bool(relabel_completions)
+        self.rollout_deterministic = bool(rollout_deterministic)
+        self.policy_kwargs = dict(self.policy_kwargs)
+        self.policy_kwargs.setdefault("net_arch", list(defaults["net_arch"]))
+        unknown = set(self.policy_kwargs) - {"net_arch", "activation_fn", "n_critics"}
+        if unknown:
+            raise ValueError(
+                f"policy_kwargs: unknown keys {sorted(unknown)}; allowed are net_arch, activation_fn, n_critics"
+            )
+        if self.seed is None:
+            self.seed = int(np.random.SeedSequence().generate_state(1)[0])
+        elif isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or not 0 <= self.seed < 2**32:
+            raise ValueError(f"seed must be an integer in [0, 2**32) or None, got {self.seed!r}")
+        # Run state (a saved model restores these).
+        self.iteration = 0
+        self.initial_states: list[list[Any]] | None = None
+        self.ent_coef_values: np.ndarray | None = None
+        self.iteration_log: list[dict[str, Any]] = []
+        self.subtask_names: tuple[str, ...] | None = None
+        # Process-local state, never saved.
+        self._backend: Backend | None = None
+        self._rollout_envs: list[gym.Env] | None = None
+        self._env_factory: EnvFactory | None = None
+        if self.env is not None:
+            check_multitask_spaces(self.observation_space, self.action_space)
+            self._env_factory = EnvFactory.from_env(source)
+            self._check_env()
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ structure
+    def _check_env(self) -> None:
+        check_multitask_spaces(self.observation_space, self.action_space)
+        try:
+            self.subtask_names = tuple(self.env.get_attr("subtasks", indices=[0])[0])
+        except AttributeError as error:
+            raise ValueError(
+                "env: a multi-task env is required (see robust_options.envs.core); it has no subtasks attribute"
+            ) from error
+        if self.start_distribution == "naive":
+            prototype = self._env_factory()
+            multitask = get_multitask_env(prototype)
+            if not callable(getattr(multitask, "sample_naive_initial_state", None)):
+                raise ValueError(
+                    f"env: {type(self).__name__} needs the env's hand-chosen start distribution, but "
+                    f"{type(multitask).__name__} has no sample_naive_initial_state(subtask)"
+                )
+            prototype.close()
+
+    @property
+    def num_subtasks(self) -> int:
+        """K, the number of subtasks (options)."""
+        return int(self.observation_space["subtask"].n)
+
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        self.policy = self.policy_class(  # type: ignore[assignment]
+            self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
+        ).to(self.device)
+        k = self.num_subtasks
+        if self.ent_coef_values is None:
+            self.ent_coef_values = np.full(k, _initial_ent_coef(self.ent_coef), dtype=np.float32)
+        self.ent_coef_values = np.asarray(self.ent_coef_values, dtype=np.float32)
+        if self.initial_states is None:
+            self.initial_states = [[] for _ in range(k)]
+
+    def _policy_spec(self) -> PolicySpec:
+        return PolicySpec(
+            observation_space=self.observation_space,
+            action_space=self.action_space,
+            net_arch=self.policy_kwargs["net_arch"],
+            activation_fn=self.policy_kwargs.get("activation_fn", nn.ReLU),
+            n_critics=self.policy_kwargs.get("n_critics", 2),
+        )
+
+    def trainer_config(self) -> TrainerConfig:
+        """The settings every subtask's SAC and subtask MDP are built with."""
+        return TrainerConfig(
+            bonus=self.completion_bonus,
+            start=self.start_distribution,
+            mix=self.initial_state_mix,
+            learning_rate=float(self.learning_rate),
+            batch_size=self.batch_size,
+            ent_coef=self.ent_coef,
+            buffer_size=self.buffer_size,
+            learning_starts=self.learning_starts,
+            tau=self.tau,
+            gamma=self.gamma,
+            train_freq=self.train_freq,
+            gradient_steps=self.gradient_steps,
+            target_entropy=self.target_entropy,
+            net_arch=self.policy_kwargs["net_arch"],
+            activation_fn=self.policy_kwargs.get("activation_fn", nn.ReLU),
+            n_critics=self.policy_kwargs.get("n_critics", 2),
+            relabel_completions=self.relabel_completions,
+        )
+
+    # ------------------------------------------------------------------ workers
+    def _workers(self) -> Backend:
+        """The running backend, started (with the current networks) on first use."""
+        if self._backend is not None and self._backend.started:
+            return self._backend
+        if self._env_factory is None:
+            raise ValueError(f"env: this {type(self).__name__} has no env to train on; pass one to load() or set_env()")
+        k = self.num_subtasks
+        n_workers = self.n_workers
+        if n_workers is None and self.backend == "ray":
+            n_workers = max(1, min(k, RayBackend.cluster_cpus(self.ray_address)))
+        elif n_workers is None:
+            n_workers = 1 if self.backend == "sequential" else _default_workers(k)
+        backend = make_backend(self.backend, n_workers, ray_address=self.ray_address)
+        backend.start(
+            self._env_factory,
+            self.trainer_config(),
+            self._policy_spec(),
+            [multitask_weights(self.policy, s) for s in range(k)],
+            [derived_seed(self.seed, _SEED_SAC_INIT, s) for s in range(k)],
+        )
+        self._backend = backend
+        return backend
+
+    def close(self) -> None:
+        """Stop the workers (and with them the replay buffers) and close the rollout envs."""
+        if self._backend is not None:
+            self._backend.close()
+            self._backend = None
+        for env in self._rollout_envs or []:
+            env.close()
+        self._rollout_envs = None
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """Train on ``env`` from now on (same spaces); the workers restart with the current networks."""
+        super().set_env(env, force_reset=force_reset)
+        self.close()
+        self._env_factory = EnvFactory.from_env(env)
+        self._check_env()
+
+    # ------------------------------------------------------------------ training
+    def learn(
+        self: SelfAROSAC,
+        total_timesteps: int,
+        callback: Any = None,
+        log_interval: int = 1,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+        max_iterations: int | None = None,
+    ) -> SelfAROSAC:
+        """Run whole iterations until ``num_timesteps`` reaches ``total_timesteps`` (or ``max_iterations``).
+
+        An iteration is never cut short, so training may overshoot by less than one iteration's
+        steps. ``log_interval`` is in iterations.
+        """
+        total_timesteps = _positive_int(total_timesteps, "total_timesteps")
+        log_interval = _positive_int(log_interval, "log_interval")
+        if max_iterations is not None:
+            max_iterations = _positive_int(max_iterations, "max_iterations")
+        if self.env is None:
+            raise ValueError(f"env: this {type(self).__name__} has no env to train on; pass one to load() or set_env()")
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name or type(self).__name__, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        iterations = 0
+        while self.num_timesteps < total_timesteps and (max_iterations is None or iterations < max_iterations):
+            proceed = self._iterate(callback)
+            iterations += 1
+            if iterations % log_interval == 0:
+                self.logger.dump(step=self.num_timesteps)
+            if not proceed:
+                break
+        callback.on_training_end()
+        return self
+
+    def _iterate(self, callback: BaseCallback) -> bool:
+        """One iteration of Algorithm 3; returns False when a callback asked to stop."""
+        started = time.perf_counter()
+        backend = self._workers()
+        k = self.num_subtasks
+        value = value_payload(self.policy, self.ent_coef_values) if self.completion_bonus == "robust" else None
+        seeds = [derived_seed(self.seed, _SEED_TRAIN, self.iteration, s) for s in range(k)]
+        results = backend.train_iteration(self.steps_per_iteration, seeds, value, self.initial_states)
+        for result in results:
+            load_multitask_weights(self.policy, result.subtask, result.weights)
+            self.ent_coef_values[result.subtask] = result.ent_coef
+        train_steps = sum(result.steps for result in results)
+        trained = time.perf_counter()
+        rollout_steps, rollout_completed, added = 0, [], [0] * k
+        if self.n_rollouts:
+            rollout_steps, rollout_completed, new_states = self._collect_initial_states()
+            for s, states in enumerate(new_states):
+                self.initial_states[s].extend(states)
+                added[s] = len(states)
+        finished = time.perf_counter()
+        steps = train_steps + rollout_steps
+        self.num_timesteps += steps
+        self.iteration += 1
+
+        record = {
+            "iteration": self.iteration,
+            "num_timesteps": self.num_timesteps,
+            "train_steps": train_steps,
+            "rollout_steps": rollout_steps,
+            "train_time_s": trained - started,
+            "rollout_time_s": finished - trained,
+            "iteration_time_s": finished - started,
+            "subtasks": {},
+        }
+        names = self.subtask_names or tuple(str(s) for s in range(k))
+        for result in results:
+            name = str(names[result.subtask])
+            stats = result.statistics
+            episodes = max(int(stats.get("episodes", 0)), 1)
+            entry = {
+                "episodes": int(stats.get("episodes", 0)),
+                "success_rate": stats.get("completions", 0) / episodes,
+                "crash_rate": stats.get("crashes", 0) / episodes,
+                "mean_return": stats.get("return_sum", 0.0) / episodes,
+                "ent_coef": result.ent_coef,
+                "relabelled": result.relabelled,
+                "initial_states": len(self.initial_states[result.subtask]),
+                "initial_states_added": added[result.subtask],
+                "worker_time_s": result.wall_time_s,
+                "worker_cpu_s": result.cpu_time_s,
+            }
+            record["subtasks"][name] = entry
+            for key, value_ in entry.items():
+                self.logger.record(f"subtask/{name}/{key}", value_)
+        if rollout_completed:
+            record["rollout_mean_subtasks_completed"] = float(np.mean(rollout_completed))
+            self.logger.record("rollout/mean_subtasks_completed", record["rollout_mean_subtasks_completed"])
+        self.iteration_log.append(record)
+        self.logger.record("arosac/iteration", self.iteration)
+        self.logger.record("time/iteration_s", record["iteration_time_s"])
+        self.logger.record("time/train_s", record["train_time_s"])
+        self.logger.record("time/rollout_s", record["rollout_time_s"])
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+
+        callback.update_locals(locals())
+        for _ in range(steps):
+            if not callback.on_step():
+                return False
+        return True
+
+    # ------------------------------------------------------------------ DAgger aggregation
+    def _rollout_env_copies(self) -> list[gym.Env]:
+        if self._rollout_envs is None:
+            self._rollout_envs = []
+        while len(self._rollout_envs) < self.n_rollouts:
+            env = self._env_factory()
+            get_multitask_env(env).set_adversary(None)  # a uniformly random adversary
+            self._rollout_envs.append(env)
+        return self._rollout_envs[: self.n_rollouts]
+
+    def _rollout_actions(self, observations: dict[str, np.ndarray], generator: th.Generator) -> np.ndarray:
+        with th.no_grad():
+            batch = {key: th.as_tensor(value, device=self.device) for key, value in observations.items()}
+            stacked, subtask = self.policy.route(batch)
+            if self.rollout_deterministic:
+                actions = th.tanh(self.policy.actor.distribution(stacked)[0])
+            else:
+                actions = self.policy.actor.action_log_prob(stacked, generator=generator)[0]
+            actions = actions[subtask, th.arange(len(subtask), device=actions.device)]
+        return self.policy.unscale_action(actions.cpu().numpy())
+
+    def _collect_initial_states(self) -> tuple[int, list[int], list[list[Any]]]:
+        """Whole-task rollouts against a random adversary: ``(env steps, subtasks completed, new D entries)``."""
+        envs = self._rollout_env_copies()
+        sequence = np.random.SeedSequence(entropy=int(self.seed), spawn_key=(_SEED_ROLLOUT, self.iteration))
+        resets, noise = sequence.spawn(2)
+        reset_seeds = resets.generate_state(len(envs))
+        generator = th.Generator(device=self.device).manual_seed(int(noise.generate_state(1)[0]))
+        new_states: list[list[Any]] = [[] for _ in range(self.num_subtasks)]
+
+        def record(env: gym.Env) -> None:
+            multitask = get_multitask_env(env)
+            new_states[multitask.current_subtask].append(copy.deepcopy(multitask.state))
+
+        observations: list[dict[str, Any]] = []
+        for env, seed in zip(envs, reset_seeds):
+            observation, _ = env.reset(seed=int(seed))
+            observations.append(observation)
+            record(env)
+        alive = list(range(len(envs)))
+        steps, completed = 0, []
+        while alive:
+            batch = {
+                "observation": np.stack([observations[i]["observation"] for i in alive]),
+                "subtask": np.array([observations[i]["subtask"] for i in alive], dtype=np.int64),
+            }
+            actions = self._rollout_actions(batch, generator)
+            still = []
+            for action, i in zip(actions, alive):
+                observation, _, terminated, truncated, info = envs[i].step(action)
+                steps += 1
+                observations[i] = observation
+                if info.get("next_subtask") is not None:
+                    record(envs[i])
+                if terminated or truncated:
+                    completed.append(int(info["subtasks_completed"]))
+                else:
+                    still.append(i)
+            alive = still
+        return steps, completed, new_states
+
+    # ------------------------------------------------------------------ SB3 plumbing
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_backend", "_env_factory", "_rollout_envs"]
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        for name in ("_backend", "_rollout_envs"):
+            state[name] = None
+        return state
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(iteration={self.iteration}, num_timesteps={self.num_timesteps}, "
+            f"steps_per_iteration={self.steps_per_iteration}, backend={self.backend!r})"
+        )
+
+
+class DAGGER(AROSAC):
+    """The paper's DAGGER baseline: AROSAC's machinery with the plain completion reward (no robust bonus).
+
+    Every subtask's SAC is trained on its subtask MDP with the env's own reward at completion, and
+    its start states are aggregated from whole-task rollouts (D), as in AROSAC.
+    """
+
+    completion_bonus: ClassVar[str] = "plain"
+
+
+class NAIVE(AROSAC):
+    """The paper's NAIVE baseline: each subtask trained alone from a hand-chosen start distribution.
+
+    The plain completion reward, no initial-state set D and no rollouts; every episode starts from
+    the env's ``sample_naive_initial_state(subtask)`` (on Rooms: the whole bottom door).
+    """
+
+    completion_bonus: ClassVar[str] = "plain"
+    start_distribution: ClassVar[str] = "naive"
+
+    def __init__(self, env: GymEnv | str | None, *args: Any, n_rollouts: int = 0, **kwargs: Any) -> None:
+        super().__init__(env, *args, n_rollouts=n_rollouts, **kwargs)

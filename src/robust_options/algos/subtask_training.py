@@ -1,0 +1,495 @@
+"""The per-subtask trainer shared by AROSAC, DAGGER and NAIVE (paper, Algorithm 3, line 8).
+
+Each subtask ``sigma`` is trained by its own Stable-Baselines3 ``SAC`` on the subtask MDP
+``M_sigma^V`` (:class:`~robust_options.envs.wrappers.SubtaskMDP`). A :class:`SubtaskTrainer` holds
+that SAC for the whole run, so its networks, target networks, optimiser state and replay buffer
+carry over from one iteration to the next, as Algorithm 3 keeps ``psi, psi_targ, theta`` and one
+replay buffer per subtask.
+
+Pieces:
+
+* :class:`SubtaskWeights`: one subtask's actor, critics and target critics as plain numpy arrays,
+  in ``torch.nn.Linear`` layout (``weight (out, in)``, ``bias (out,)``). They move between an SB3
+  ``SACPolicy`` (:func:`sac_weights`, :func:`load_sac_weights`) and slice ``sigma`` of the stacked
+  :class:`~robust_options.algos.policies.MultiTaskPolicy` (:func:`multitask_weights`,
+  :func:`load_multitask_weights`), whose stacked layers hold the same matrices transposed.
+* :class:`FrozenValue`: the previous iteration's value estimate
+  ``V~(o, k) = min_i Q_targ_i(o, a~; k) - alpha_k log pi_k(a~ | o)``, built from a
+  :class:`MultiTaskPolicy` state (actors and target critics only) and the entropy coefficients.
+* :class:`SubtaskReplayBuffer`: SB3's replay buffer that also keeps, for each stored completing
+  step, the env's plain reward and the candidate observations, so that at the start of an
+  iteration the completion rewards of old steps are recomputed with the new frozen value
+  (:meth:`SubtaskReplayBuffer.relabel_completions`): the buffer then holds samples of the current
+  ``M_sigma^V``, not of the MDPs of earlier iterations.
+
+Determinism: :meth:`SubtaskTrainer.train_iteration` reseeds Python, numpy, torch, the action
+space and the env from the iteration's seed before it trains, so what a trainer computes depends
+only on its own history and the seeds, not on which process runs it or what else ran there.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+from torch import nn
+
+from robust_options.algos.policies import MultiTaskPolicy, StackedLinear
+from robust_options.envs.wrappers import SubtaskMDP
+
+__all__ = [
+    "FrozenValue",
+    "SubtaskReplayBuffer",
+    "SubtaskTrainer",
+    "SubtaskWeights",
+    "TrainerConfig",
+    "load_multitask_weights",
+    "load_sac_weights",
+    "multitask_weights",
+    "sac_weights",
+    "value_payload",
+]
+
+Layer = tuple[np.ndarray, np.ndarray]
+
+
+# --------------------------------------------------------------------------------------------
+# Weights of one subtask, between SB3's SAC policy and the stacked MultiTaskPolicy.
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class SubtaskWeights:
+    """One subtask's networks as numpy arrays in ``nn.Linear`` layout (``weight (out, in)``, ``bias (out,)``).
+
+    Attributes:
+        actor: the latent layers, then ``mu``, then ``log_std``.
+        critic: per critic, its layers from input to output.
+        critic_target: the target critics, likewise.
+    """
+
+    actor: list[Layer]
+    critic: list[list[Layer]]
+    critic_target: list[list[Layer]]
+
+    def allclose(self, other: SubtaskWeights, atol: float = 0.0) -> bool:
+        """Whether every array equals ``other``'s (to ``atol``)."""
+        mine, theirs = self._flat(), other._flat()
+        return len(mine) == len(theirs) and all(
+            a.shape == b.shape and np.allclose(a, b, rtol=0.0, atol=atol) for a, b in zip(mine, theirs)
+        )
+
+    def _flat(self) -> list[np.ndarray]:
+        critics = [*self.critic, *self.critic_target]
+        layers = [*self.actor, *(layer for critic in critics for layer in critic)]
+        return [array for layer in layers for array in layer]
+
+
+def _linears(module: nn.Module) -> list[nn.Linear]:
+    return [m for m in module.modules() if isinstance(m, nn.Linear)]
+
+
+def _sac_actor_layers(policy: Any) -> list[nn.Linear]:
+    return [*_linears(policy.actor.latent_pi), policy.actor.mu, policy.actor.log_std]
+
+
+def sac_weights(policy: Any) -> SubtaskWeights:
+    """The actor, critics and target critics of an SB3 ``SACPolicy`` (``MlpPolicy``)."""
+
+    def layers(modules: Iterable[nn.Linear]) -> list[Layer]:
+        return [(m.weight.detach().cpu().numpy().copy(), m.bias.detach().cpu().numpy().copy()) for m in modules]
+
+    return SubtaskWeights(
+        actor=layers(_sac_actor_layers(policy)),
+        critic=[layers(_linears(q)) for q in policy.critic.q_networks],
+        critic_target=[layers(_linears(q)) for q in policy.critic_target.q_networks],
+    )
+
+
+def _copy_into_linear(module: nn.Linear, layer: Layer, name: str) -> None:
+    weight, bias = layer
+    if tuple(module.weight.shape) != np.shape(weight) or tuple(module.bias.shape) != np.shape(bias):
+        raise ValueError(
+            f"weights: {name} has shape {tuple(module.weight.shape)}/{tuple(module.bias.shape)}, "
+            f"got {np.shape(weight)}/{np.shape(bias)} (were the networks built with the same net_arch?)"
+        )
+    with th.no_grad():
+        module.weight.copy_(th.tensor(np.asarray(weight)))
+        module.bias.copy_(th.tensor(np.asarray(bias)))
+
+
+def _check_count(given: Sequence[Any], expected: int, name: str) -> None:
+    if len(given) != expected:
+        raise ValueError(f"weights: {name} needs {expected} layers or critics, got {len(given)}")
+
+
+def load_sac_weights(policy: Any, weights: SubtaskWeights) -> None:
+    """Copy ``weights`` into an SB3 ``SACPolicy`` in place (its optimisers keep their parameters)."""
+    actor_layers = _sac_actor_layers(policy)
+    _check_count(weights.actor, len(actor_layers), "actor")
+    for i, (module, layer) in enumerate(zip(actor_layers, weights.actor)):
+        _copy_into_linear(module, layer, f"actor layer {i}")
+    for name, critic in (("critic", policy.critic), ("critic_target", policy.critic_target)):
+        given = getattr(weights, name)
+        _check_count(given, len(critic.q_networks), name)
+        for c, (q_network, layers) in enumerate(zip(critic.q_networks, given)):
+            modules = _linears(q_network)
+            _check_count(layers, len(modules), f"{name}[{c}]")
+            for i, (module, layer) in enumerate(zip(modules, layers)):
+                _copy_into_linear(module, layer, f"{name}[{c}] layer {i}")
+
+
+def _stacked(module: nn.Module) -> list[StackedLinear]:
+    return [m for m in module.modules() if isinstance(m, StackedLinear)]
+
+
+def _multitask_actor_layers(policy: MultiTaskPolicy) -> list[StackedLinear]:
+    return [*_stacked(policy.actor.latent), policy.actor.mu, policy.actor.log_std]
+
+
+def _critic_layers(policy: MultiTaskPolicy, name: str) -> list[StackedLinear]:
+    return _stacked(getattr(policy, name).q_networks)
+
+
+def _check_subtask(policy: MultiTaskPolicy, subtask: int) -> int:
+    if isinstance(subtask, bool) or not isinstance(subtask, (int, np.integer)):
+        raise TypeError(f"subtask must be an integer index, got {type(subtask).__name__}")
+    if not 0 <= subtask < policy.num_subtasks:
+        raise ValueError(f"subtask {subtask} is out of range [0, {policy.num_subtasks})")
+    return int(subtask)
+
+
+def multitask_weights(policy: MultiTaskPolicy, subtask: int) -> SubtaskWeights:
+    """Slice ``subtask`` of a :class:`MultiTaskPolicy`, in ``nn.Linear`` layout."""
+    k = _check_subtask(policy, subtask)
+    num = policy.num_subtasks
+
+    def layer(module: StackedLinear, stack: int) -> Layer:
+        return (
+            module.weight[stack].detach().cpu().numpy().T.copy(),
+            module.bias[stack, 0].detach().cpu().numpy().copy(),
+        )
+
+    def critics(name: str) -> list[list[Layer]]:
+        layers = _critic_layers(policy, name)
+        # Critic i of subtask k is stack i * K + k (MultiTaskCritic's layout).
+        return [[layer(m, i * num + k) for m in layers] for i in range(policy.n_critics)]
+
+    return SubtaskWeights(
+        actor=[layer(m, k) for m in _multitask_actor_layers(policy)],
+        critic=critics("critic"),
+        critic_target=critics("critic_target"),
+    )
+
+
+def load_multitask_weights(policy: MultiTaskPolicy, subtask: int, weights: SubtaskWeights) -> None:
+    """Copy one subtask's ``weights`` into slice ``subtask`` of a :class:`MultiTaskPolicy` in place."""
+    k = _check_subtask(policy, subtask)
+    num = policy.num_subtasks
+
+    def put(module: StackedLinear, stack: int, layer: Layer, name: str) -> None:
+        weight, bias = layer
+        expected = (module.out_features, module.in_features)
+        if np.shape(weight) != expected or np.shape(bias) != (module.out_features,):
+            raise ValueError(
+                f"weights: {name} must have shape {expected}/({module.out_features},), got "
+                f"{np.shape(weight)}/{np.shape(bias)} (were the networks built with the same net_arch?)"
+            )
+        with th.no_grad():
+            # th.tensor copies: arrays that arrive from Ray are read-only views.
+            module.weight[stack].copy_(th.tensor(np.asarray(weight).T))
+            module.bias[stack, 0].copy_(th.tensor(np.asarray(bias)))
+
+    actor_layers = _multitask_actor_layers(policy)
+    _check_count(weights.actor, len(actor_layers), "actor")
+    for i, (module, layer) in enumerate(zip(actor_layers, weights.actor)):
+        put(module, k, layer, f"actor layer {i}")
+    for name in ("critic", "critic_target"):
+        given = getattr(weights, name)
+        _check_count(given, policy.n_critics, name)
+        modules = _critic_layers(policy, name)
+        for c, layers in enumerate(given):
+            _check_count(layers, len(modules), f"{name}[{c}]")
+            for i, (module, layer) in enumerate(zip(modules, layers)):
+                put(module, c * num + k, layer, f"{name}[{c}] layer {i}")
+
+
+# --------------------------------------------------------------------------------------------
+# The frozen value estimate of the previous iteration.
+# --------------------------------------------------------------------------------------------
+
+_VALUE_PREFIXES = ("actor.", "critic_target.")
+
+
+def value_payload(policy: MultiTaskPolicy, ent_coef: Sequence[float] | np.ndarray) -> dict[str, Any]:
+    """What a worker needs to rebuild V~: the actors' and target critics' arrays, and alpha per subtask."""
+    state = {
+        k: v.detach().cpu().numpy().copy() for k, v in policy.state_dict().items() if k.startswith(_VALUE_PREFIXES)
+    }
+    ent = np.asarray(ent_coef, dtype=np.float32).reshape(-1)
+    if ent.shape != (policy.num_subtasks,):
+        raise ValueError(f"ent_coef must hold one coefficient per subtask ({policy.num_subtasks}), got {ent.shape}")
+    return {"state": state, "ent_coef": ent}
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """How to build a :class:`MultiTaskPolicy` (spaces and network shape), picklable and small."""
+
+    observation_space: spaces.Dict
+    action_space: spaces.Box
+    net_arch: Any
+    activation_fn: type[nn.Module] = nn.ReLU
+    n_critics: int = 2
+
+    def build(self) -> MultiTaskPolicy:
+        """A fresh policy of this shape on the CPU."""
+        return MultiTaskPolicy(
+            self.observation_space,
+            self.action_space,
+            lambda _: 0.0,
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            n_critics=self.n_critics,
+        )
+
+
+class FrozenValue:
+    """The previous iteration's V~ (actors and target critics of every subtask), for the robust bonus.
+
+    Args:
+        spec: the policy's shape.
+        payload: :func:`value_payload` of the policy, or ``None`` to fill in later with :meth:`load`.
+    """
+
+    def __init__(self, spec: PolicySpec, payload: Mapping[str, Any] | None = None) -> None:
+        self.policy = spec.build()
+        self.policy.set_training_mode(False)
+        self.ent_coef = th.zeros(self.policy.num_subtasks)
+        if payload is not None:
+            self.load(payload)
+
+    def load(self, payload: Mapping[str, Any]) -> None:
+        """Install new frozen values (a :func:`value_payload`)."""
+        state = {k: th.tensor(np.asarray(v)) for k, v in payload["state"].items()}
+        missing = [k for k in self.policy.state_dict() if k.startswith(_VALUE_PREFIXES) and k not in state]
+        if missing:
+            raise ValueError(f"payload: the value estimate lacks {missing[:3]}...")
+        self.policy.load_state_dict(state, strict=False)
+        self.ent_coef = th.tensor(np.asarray(payload["ent_coef"], dtype=np.float32))
+
+    def candidate_values(self, candidate_observations: np.ndarray, generator: th.Generator) -> np.ndarray:
+        """``(K,)``: V~(s''_k, k) for the post-jump observation of each candidate next subtask k."""
+        return self.policy.candidate_values(candidate_observations, self.ent_coef, generator=generator)
+
+    def batch_candidate_values(self, candidate_observations: np.ndarray, generator: th.Generator) -> np.ndarray:
+        """``(M, K)``: the same for ``M`` completions at once (candidates ``(M, K, *obs_shape)``)."""
+        with th.no_grad():
+            candidates = th.as_tensor(np.asarray(candidate_observations))
+            features = self.policy.features(candidates).transpose(0, 1)  # (K, M, d): candidate k for subtask k
+            return self.policy.soft_value(features, self.ent_coef, generator=generator).T.cpu().numpy()
+
+
+# --------------------------------------------------------------------------------------------
+# The replay buffer that can recompute completion rewards.
+# --------------------------------------------------------------------------------------------
+
+
+class SubtaskReplayBuffer(ReplayBuffer):
+    """SB3's ``ReplayBuffer`` that remembers each stored completion's plain reward and candidates.
+
+    With ``store_completions`` (AROSAC), :meth:`relabel_completions` recomputes the reward of every
+    stored completing step as ``plain reward + gamma * min over allowed V(candidates)`` for a new
+    value estimate. Entries overwritten by the circular buffer are forgotten with them.
+    """
+
+    def __init__(self, *args: Any, store_completions: bool = False, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        if self.n_envs != 1:
+            raise ValueError(f"n_envs: SubtaskReplayBuffer serves one env, got {self.n_envs}")
+        self.store_completions = bool(store_completions)
+        self.completions: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}
+
+    def add(self, obs, next_obs, action, reward, done, infos) -> None:
+        """Store a step (SB3's ``add``), remembering a completion's plain reward and candidates."""
+        self.completions.pop(self.pos, None)
+        info = infos[0] if infos else {}
+        if self.store_completions and info.get("subtask_completed") and "plain_reward" in info:
+            self.completions[self.pos] = (
+                float(info["plain_reward"]),
+                np.asarray(info["candidate_observations"]).copy(),
+                np.asarray(info["allowed_next_subtasks"], dtype=bool).copy(),
+            )
+        super().add(obs, next_obs, action, reward, done, infos)
+
+    def relabel_completions(self, value: FrozenValue, gamma: float, generator: th.Generator) -> int:
+        """Recompute the stored completion rewards with ``value``; return how many were rewritten."""
+        if not self.completions:
+            return 0
+        positions = np.fromiter(sorted(self.completions), dtype=np.int64)
+        plain = np.array([self.completions[p][0] for p in positions])
+        candidates = np.stack([self.completions[p][1] for p in positions])
+        allowed = np.stack([self.completions[p][2] for p in positions])
+        values = np.where(allowed, value.batch_candidate_values(candidates, generator), np.inf).min(axis=1)
+        self.rewards[positions, 0] = (plain + gamma * values).astype(np.float32)
+        return len(positions)
+
+
+# --------------------------------------------------------------------------------------------
+# The trainer.
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TrainerConfig:
+    """Settings of every subtask's SAC and subtask MDP (the same for all subtasks).
+
+    Attributes:
+        bonus: ``"robust"`` (AROSAC) or ``"plain"`` (DAGGER, NAIVE).
+        start: ``"env"`` (D mixed with the env's start distribution) or ``"naive"``.
+        mix: probability that a reset draws from D.
+        learning_rate, batch_size, ent_coef, buffer_size, learning_starts, tau, gamma, train_freq,
+            gradient_steps, target_entropy: SB3 ``SAC``'s.
+        net_arch, activation_fn, n_critics: the networks (as the MultiTaskPolicy's).
+        relabel_completions: recompute stored completion rewards with each new frozen value.
+    """
+
+    bonus: str
+    start: str
+    mix: float
+    learning_rate: float
+    batch_size: int
+    ent_coef: float | str
+    buffer_size: int
+    learning_starts: int
+    tau: float
+    gamma: float
+    train_freq: int
+    gradient_steps: int
+    target_entropy: float | str
+    net_arch: Any
+    activation_fn: type[nn.Module] = nn.ReLU
+    n_critics: int = 2
+    relabel_completions: bool = True
+
+
+@dataclass
+class TrainResult:
+    """What one subtask's training in one iteration sends back: weights, alpha, counts, wall and CPU time."""
+
+    subtask: int
+    weights: SubtaskWeights
+    ent_coef: float
+    steps: int
+    statistics: dict[str, float] = field(default_factory=dict)
+    relabelled: int = 0
+    wall_time_s: float = 0.0
+    cpu_time_s: float = 0.0
+
+
+class SubtaskTrainer:
+    """One subtask's SAC on its subtask MDP, kept for the whole run (networks, optimisers, buffer).
+
+    Args:
+        env_factory: builds the multi-task env (called once).
+        subtask: the subtask index.
+        config: the shared settings.
+        weights: the initial networks (slice ``subtask`` of the main policy).
+        value: the :class:`FrozenValue` the robust bonus reads (shared by a worker's trainers).
+        seed: seeds the SAC's construction (its random initial networks are then overwritten).
+    """
+
+    def __init__(
+        self,
+        env_factory: Callable[[], gym.Env],
+        subtask: int,
+        config: TrainerConfig,
+        weights: SubtaskWeights,
+        value: FrozenValue | None,
+        seed: int,
+    ) -> None:
+        self.subtask = int(subtask)
+        self.config = config
+        robust = config.bonus == "robust"
+        if robust and value is None:
+            raise ValueError("value: the robust bonus needs a FrozenValue")
+        self.value = value
+        self.mdp = SubtaskMDP(
+            env_factory(), self.subtask, bonus=config.bonus, mix=config.mix, start=config.start, gamma=config.gamma
+        )
+        if robust:
+            self.mdp.set_value(value)
+        vec_env = DummyVecEnv([lambda: Monitor(self.mdp)])
+        self.model = SAC(
+            "MlpPolicy",
+            vec_env,
+            learning_rate=config.learning_rate,
+            buffer_size=config.buffer_size,
+            learning_starts=config.learning_starts,
+            batch_size=config.batch_size,
+            tau=config.tau,
+            gamma=config.gamma,
+            train_freq=config.train_freq,
+            gradient_steps=config.gradient_steps,
+            ent_coef=config.ent_coef,
+            target_entropy=config.target_entropy,
+            replay_buffer_class=SubtaskReplayBuffer,
+            replay_buffer_kwargs={"store_completions": robust and config.relabel_completions},
+            policy_kwargs={
+                "net_arch": config.net_arch,
+                "activation_fn": config.activation_fn,
+                "n_critics": config.n_critics,
+            },
+            seed=int(seed),
+            device="cpu",
+            verbose=0,
+        )
+        load_sac_weights(self.model.policy, weights)
+
+    def ent_coef_value(self) -> float:
+        """The SAC's current entropy coefficient alpha."""
+        if self.model.log_ent_coef is not None:
+            return float(self.model.log_ent_coef.detach().exp().item())
+        return float(self.model.ent_coef_tensor.item())
+
+    def train_iteration(self, steps: int, seed: int, new_initial_states: Iterable[Any] = ()) -> TrainResult:
+        """Grow D, relabel old completions with the current frozen value, then run ``steps`` SAC steps."""
+        started, cpu_started = time.perf_counter(), time.process_time()
+        new_initial_states = list(new_initial_states)
+        if new_initial_states:
+            self.mdp.add_initial_states(new_initial_states)
+        relabelled = 0
+        if self.config.bonus == "robust" and self.config.relabel_completions:
+            buffer: SubtaskReplayBuffer = self.model.replay_buffer  # type: ignore[assignment]
+            relabelled = buffer.relabel_completions(self.value, self.config.gamma, th.Generator().manual_seed(seed))
+        # Every iteration is a function of (history, seed): reseed everything, and start fresh
+        # episodes (the frozen value changed, so an episode in flight belongs to the old MDP).
+        self.model.set_random_seed(seed)
+        self.model._last_obs = None
+        self.mdp.reset_statistics()
+        before = self.model.num_timesteps
+        self.model.learn(steps, reset_num_timesteps=False)
+        return TrainResult(
+            subtask=self.subtask,
+            weights=sac_weights(self.model.policy),
+            ent_coef=self.ent_coef_value(),
+            steps=int(self.model.num_timesteps - before),
+            statistics=self.mdp.reset_statistics(),
+            relabelled=relabelled,
+            wall_time_s=time.perf_counter() - started,
+            cpu_time_s=time.process_time() - cpu_started,
+        )
+
+    def close(self) -> None:
+        """Close the env."""
+        self.model.env.close()

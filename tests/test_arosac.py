@@ -1,0 +1,485 @@
+"""AROSAC, DAGGER and NAIVE: the per-subtask trainer, D, determinism across backends, save/load, evaluation."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+
+import robust_options  # noqa: F401  (registers the envs)
+from robust_options.algos import AROSAC, DAGGER, NAIVE, MultiTaskPolicy
+from robust_options.algos.parallel import SequentialBackend, assign_subtasks
+from robust_options.algos.registry import get_algorithm
+from robust_options.algos.subtask_training import (
+    FrozenValue,
+    PolicySpec,
+    SubtaskReplayBuffer,
+    SubtaskTrainer,
+    TrainerConfig,
+    load_multitask_weights,
+    load_sac_weights,
+    multitask_weights,
+    sac_weights,
+    value_payload,
+)
+from robust_options.envs.rooms import RoomsEnv
+from robust_options.eval import RobustEvalCallback, evaluate
+
+K = 3
+RIGHT = 1
+STEPS = 200  # SAC steps per subtask per iteration
+TINY = dict(
+    steps_per_iteration=STEPS,
+    n_rollouts=5,
+    learning_starts=100,
+    batch_size=32,
+    policy_kwargs=dict(net_arch=[16, 16]),
+    seed=0,
+)
+
+
+def tiny(cls=AROSAC, env="RobustRooms-v0", **kwargs):
+    options = {**TINY, "backend": "sequential"}
+    if cls is NAIVE:
+        del options["n_rollouts"]  # NAIVE takes none
+    options.update(kwargs)
+    return cls(gym.make(env) if isinstance(env, str) else env, **options)
+
+
+def state_of(model) -> dict[str, th.Tensor]:
+    return {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+
+
+def assert_same_state(a: dict[str, th.Tensor], b: dict[str, th.Tensor]) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        assert th.equal(a[key], b[key]), key
+
+
+def same_initial_states(a, b) -> bool:
+    return len(a) == len(b) and all(
+        len(x) == len(y) and all(np.array_equal(u, v) for u, v in zip(x, y)) for x, y in zip(a, b)
+    )
+
+
+def rooms_observations(n: int, seed: int = 0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return {
+        "observation": rng.uniform(-0.6, 0.6, (n, 2)).astype(np.float32),
+        "subtask": rng.integers(K, size=n),
+    }
+
+
+# ----------------------------------------------------------------------------- weights between SB3 and the stack
+def test_sb3_weights_fill_one_slice_of_the_multitask_policy():
+    env = gym.make("RobustRooms-v0")
+    spec = PolicySpec(env.observation_space, env.action_space, net_arch=[16, 16])
+    policy = spec.build()
+    untouched = multitask_weights(policy, 0)
+    sac = SAC("MlpPolicy", RoomsSubtaskBox(), policy_kwargs=dict(net_arch=[16, 16]), seed=3)
+    load_multitask_weights(policy, 2, sac_weights(sac.policy))
+
+    observations = th.as_tensor(np.random.default_rng(0).uniform(-0.6, 0.6, (8, 2)), dtype=th.float32)
+    with th.no_grad():
+        mine = policy.actor(policy.features(observations).expand(K, 8, 2), deterministic=True)[2]
+        theirs = sac.policy.actor(observations, deterministic=True)
+        actions = th.as_tensor(np.random.default_rng(1).uniform(-1, 1, (8, 2)), dtype=th.float32)
+        q_mine = policy.critic(observations.expand(K, 8, 2), actions.expand(K, 8, 2))[:, 2]
+        q_theirs = th.stack([q(th.cat([observations, actions], 1))[:, 0] for q in sac.policy.critic.q_networks])
+    th.testing.assert_close(mine, theirs)
+    th.testing.assert_close(q_mine, q_theirs)
+    assert multitask_weights(policy, 0).allclose(untouched)  # other subtasks keep theirs
+    assert multitask_weights(policy, 2).allclose(sac_weights(sac.policy))
+
+    # And back: slice 1 into a fresh SAC.
+    other = SAC("MlpPolicy", RoomsSubtaskBox(), policy_kwargs=dict(net_arch=[16, 16]), seed=4)
+    load_sac_weights(other.policy, multitask_weights(policy, 1))
+    assert sac_weights(other.policy).allclose(multitask_weights(policy, 1))
+
+
+def test_weights_of_another_shape_are_refused():
+    env = gym.make("RobustRooms-v0")
+    policy = PolicySpec(env.observation_space, env.action_space, net_arch=[16, 16]).build()
+    sac = SAC("MlpPolicy", RoomsSubtaskBox(), policy_kwargs=dict(net_arch=[8, 8]))
+    with pytest.raises(ValueError, match="net_arch"):
+        load_multitask_weights(policy, 0, sac_weights(sac.policy))
+    with pytest.raises(ValueError, match="out of range"):
+        multitask_weights(policy, K)
+
+
+class RoomsSubtaskBox(gym.Env):
+    """The spaces of a Rooms subtask MDP, for building SB3 SACs without an env."""
+
+    observation_space = spaces.Box(-7 / 6, 7 / 6, (2,), np.float32)
+    action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(2, np.float32), 0.0, True, False, {}
+
+
+# ----------------------------------------------------------------------------- the frozen value and relabelling
+def test_frozen_value_is_the_policy_soft_value():
+    env = gym.make("RobustRooms-v0")
+    spec = PolicySpec(env.observation_space, env.action_space, net_arch=[16, 16])
+    th.manual_seed(0)
+    policy = spec.build()
+    ent = np.array([0.1, 0.2, 0.3], dtype=np.float32)
+    value = FrozenValue(spec, value_payload(policy, ent))
+    candidates = np.random.default_rng(0).uniform(-0.6, 0.6, (5, K, 2)).astype(np.float32)
+    batch = value.batch_candidate_values(candidates, th.Generator().manual_seed(1))
+    with th.no_grad():
+        features = policy.features(th.as_tensor(candidates)).transpose(0, 1)
+        expected = policy.soft_value(features, th.as_tensor(ent), generator=th.Generator().manual_seed(1)).T
+    np.testing.assert_allclose(batch, expected.numpy(), rtol=1e-6)
+    single = value.candidate_values(candidates[0], th.Generator().manual_seed(2))
+    assert single.shape == (K,)
+
+
+class KnownValue:
+    """V(candidates) = row index of the candidate's subtask + its first coordinate (no sampling)."""
+
+    def batch_candidate_values(self, candidates, generator):
+        return np.arange(K)[None, :] + np.asarray(candidates)[..., 0]
+
+
+def completion_info(plain, candidates, allowed):
+    return [
+        {
+            "subtask_completed": True,
+            "plain_reward": plain,
+            "candidate_observations": np.asarray(candidates, np.float32),
+            "allowed_next_subtasks": np.asarray(allowed),
+        }
+    ]
+
+
+def test_relabelling_recomputes_completion_rewards_and_forgets_overwritten_steps():
+    buffer = SubtaskReplayBuffer(
+        4, RoomsSubtaskBox.observation_space, RoomsSubtaskBox.action_space, device="cpu", store_completions=True
+    )
+    zero = np.zeros((1, 2), np.float32)
+    add = lambda reward, infos: buffer.add(zero, zero, zero, np.array([reward]), np.array([True]), infos)  # noqa: E731
+    add(-1.0, [{}])
+    add(30.0, completion_info(25.0, [[0.5, 0.0], [0.1, 0.0], [0.3, 0.0]], [True, True, False]))
+    add(-2.0, [{"subtask_completed": False}])
+    add(20.0, completion_info(24.0, [[-1.0, 0.0], [-1.0, 0.0], [-1.0, 0.0]], [False, True, True]))
+    assert buffer.relabel_completions(KnownValue(), 0.9, th.Generator()) == 2
+    # Row 1: min(0 + 0.5, 1 + 0.1) = 0.5 (candidate 2 not allowed); row 3: min(1 - 1, 2 - 1) = 0.
+    np.testing.assert_allclose(buffer.rewards[:, 0], [-1.0, 25.0 + 0.9 * 0.5, -2.0, 24.0 + 0.9 * 0.0], rtol=1e-6)
+    add(-3.0, [{}])  # overwrites position 0 (not a completion)
+    add(-4.0, [{}])  # overwrites the completion at position 1
+    assert sorted(buffer.completions) == [3]
+    assert buffer.relabel_completions(KnownValue(), 0.5, th.Generator()) == 1
+    np.testing.assert_allclose(buffer.rewards[:, 0], [-3.0, -4.0, -2.0, 24.0], rtol=1e-6)
+
+
+class NearExitRooms(RoomsEnv):
+    """Rooms whose episodes start one step from the subtask's exit, so random actions complete often."""
+
+    def _sample_initial_state(self, subtask):
+        return np.array([(-4.6, 0.0), (4.6, 0.0), (0.0, 4.6)][subtask])
+
+
+def trainer_config(**overrides) -> TrainerConfig:
+    options = dict(
+        bonus="robust", start="env", mix=0.75, learning_rate=1e-3, batch_size=16, ent_coef=0.05,
+        buffer_size=10_000, learning_starts=50, tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1,
+        target_entropy="auto", net_arch=[8, 8],
+    )  # fmt: skip
+    options.update(overrides)
+    return TrainerConfig(**options)
+
+
+def test_trainer_keeps_its_buffer_and_relabels_old_completions_with_the_new_value():
+    env = NearExitRooms()
+    spec = PolicySpec(env.observation_space, env.action_space, net_arch=[8, 8])
+    th.manual_seed(0)
+    policy = spec.build()
+    # No entropy term in V~, so a resampled action moves V~ only a little (random critics are flat).
+    value = FrozenValue(spec, value_payload(policy, [0.0] * K))
+    trainer = SubtaskTrainer(NearExitRooms, RIGHT, trainer_config(), multitask_weights(policy, RIGHT), value, seed=1)
+    first = trainer.train_iteration(100, seed=11)
+    buffer = trainer.model.replay_buffer
+    assert first.steps == 100 and buffer.size() == 100
+    assert first.statistics["completions"] > 0 and first.relabelled == 0
+    completions = sorted(buffer.completions)
+    assert len(completions) == first.statistics["completions"]
+    before = buffer.rewards[:, 0].copy()
+    # A new frozen value: the critics' output layers shifted by +10, so every V~ rises by 10.
+    with th.no_grad():
+        for q in policy.critic_target.q_networks.net[-1:]:
+            q.bias += 10.0
+    value.load(value_payload(policy, [0.0] * K))
+    second = trainer.train_iteration(100, seed=12)
+    assert second.relabelled == len(completions)
+    assert buffer.size() == 200  # the same buffer, carried over
+    plain = np.array([buffer.completions[p][0] for p in completions])
+    raised = (buffer.rewards[completions, 0] - plain) / 0.99
+    old = (before[completions] - plain) / 0.99
+    np.testing.assert_allclose(raised - old, 10.0, atol=0.3)  # V~ resampled, but shifted by 10
+    others = np.setdiff1d(np.arange(100), completions)
+    np.testing.assert_array_equal(buffer.rewards[others, 0], before[others])
+    trainer.close()
+
+
+# ----------------------------------------------------------------------------- the algorithms
+def test_initial_state_set_grows_from_rollouts_and_counts_their_steps():
+    model = tiny()
+    model.learn(10**6, max_iterations=1)
+    first = [len(states) for states in model.initial_states]
+    log = model.iteration_log[0]
+    # Every rollout starts one subtask, plus one per jump: at least n_rollouts start states.
+    assert sum(first) >= TINY["n_rollouts"]
+    assert log["train_steps"] == K * STEPS
+    assert log["rollout_steps"] > 0
+    assert model.num_timesteps == log["train_steps"] + log["rollout_steps"]
+    model.learn(10**6, max_iterations=1, reset_num_timesteps=False)
+    second = [len(states) for states in model.initial_states]
+    assert sum(second) >= sum(first) + TINY["n_rollouts"]
+    assert all(b >= a for a, b in zip(first, second))
+    # The workers got D: each subtask MDP holds the states of the iterations before its training.
+    for worker in model._backend.workers:
+        for k, trainer in worker.trainers.items():
+            assert len(trainer.mdp.initial_states) == first[k]
+            for state in trainer.mdp.initial_states:
+                RoomsEnv()._check_initial_state(state, k)  # valid start states of that subtask
+    model.close()
+
+
+def test_naive_never_uses_an_initial_state_set():
+    model = tiny(NAIVE)
+    model.learn(10**6, max_iterations=2)
+    assert model.initial_states == [[], [], []]
+    assert all(log["rollout_steps"] == 0 for log in model.iteration_log)
+    assert model.num_timesteps == 2 * K * STEPS
+    for worker in model._backend.workers:
+        for trainer in worker.trainers.values():
+            assert trainer.mdp.start == "naive" and trainer.mdp.initial_states == []
+            assert trainer.mdp.bonus == "plain"
+    with pytest.raises(ValueError, match="no initial-state set"):
+        tiny(NAIVE, n_rollouts=10)
+    model.close()
+
+
+def test_dagger_never_uses_the_robust_bonus(monkeypatch):
+    sent: dict[str, list] = {"DAGGER": [], "AROSAC": []}
+    original = SequentialBackend.train_iteration
+    for cls in (DAGGER, AROSAC):
+
+        def spy(self, steps, seeds, value, initial_states, name=cls.__name__):
+            sent[name].append(value)
+            return original(self, steps, seeds, value, initial_states)
+
+        monkeypatch.setattr(SequentialBackend, "train_iteration", spy)
+        model = tiny(cls)
+        model.learn(10**6, max_iterations=1)
+        robust = cls is AROSAC
+        for worker in model._backend.workers:
+            assert (worker.value is not None) == robust
+            for trainer in worker.trainers.values():
+                assert trainer.mdp.bonus == ("robust" if robust else "plain")
+                assert trainer.model.replay_buffer.store_completions == robust
+        assert sum(len(d) for d in model.initial_states) > 0  # DAGGER aggregates D like AROSAC
+        model.close()
+    assert sent["DAGGER"] == [None]
+    assert len(sent["AROSAC"]) == 1
+    assert all(set(value) == {"state", "ent_coef"} for value in sent["AROSAC"])
+
+
+def two_iterations(**options):
+    """Train a tiny AROSAC for two iterations; return its weights, step count and |D| per subtask."""
+    model = tiny(**options)
+    model.learn(10**6, max_iterations=2)
+    result = (state_of(model), model.num_timesteps, [len(d) for d in model.initial_states])
+    model.close()
+    return result
+
+
+@pytest.fixture(scope="module")
+def sequential_run():
+    return two_iterations(backend="sequential")
+
+
+def assert_same_run(a, b) -> None:
+    assert_same_state(a[0], b[0])
+    assert a[1:] == b[1:]
+
+
+def test_parallel_and_sequential_runs_give_the_same_weights(sequential_run):
+    assert_same_run(two_iterations(backend="process", n_workers=2), sequential_run)
+    other = tiny(seed=1)
+    other.learn(10**6, max_iterations=1)
+    assert not th.equal(state_of(other)["actor.mu.weight"], sequential_run[0]["actor.mu.weight"])  # seeds matter
+    other.close()
+
+
+def test_worker_count_does_not_change_the_result(sequential_run):
+    assert_same_run(two_iterations(backend="sequential", n_workers=3), sequential_run)
+    assert assign_subtasks(3, 2) == [[0, 2], [1]]
+    assert assign_subtasks(3, 5) == [[0], [1], [2]]
+
+
+def test_two_learn_calls_continue_the_same_sacs(sequential_run):
+    model = tiny()
+    model.learn(10**6, max_iterations=1)
+    model.learn(10**6, max_iterations=1, reset_num_timesteps=False)
+    assert_same_run((state_of(model), model.num_timesteps, [len(d) for d in model.initial_states]), sequential_run)
+    for worker in model._backend.workers:
+        for trainer in worker.trainers.values():
+            assert trainer.model.replay_buffer.size() == 2 * STEPS  # one buffer per subtask, kept
+    model.close()
+
+
+def test_ray_backend_runs_a_short_arosac_with_the_same_result(sequential_run):
+    ray = pytest.importorskip("ray")
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        on_ray = two_iterations(backend="ray", n_workers=2)
+    finally:
+        if started:
+            ray.shutdown()
+    assert_same_run(on_ray, sequential_run)
+
+
+# ----------------------------------------------------------------------------- SB3 API
+@pytest.mark.parametrize("cls", [AROSAC, DAGGER, NAIVE])
+def test_save_load_round_trip_and_evaluation(cls, tmp_path):
+    model = tiny(cls)
+    model.learn(10**6, max_iterations=1)
+    path = tmp_path / "model.zip"
+    model.save(path)
+    loaded = cls.load(path)
+    assert type(loaded) is cls and loaded.num_timesteps == model.num_timesteps
+    assert loaded.iteration == 1 and same_initial_states(loaded.initial_states, model.initial_states)
+    np.testing.assert_array_equal(loaded.ent_coef_values, model.ent_coef_values)
+    assert_same_state(state_of(model), state_of(loaded))
+    observations = rooms_observations(16)
+    np.testing.assert_array_equal(
+        model.predict(observations, deterministic=True)[0], loaded.predict(observations, deterministic=True)[0]
+    )
+    # Through robust_options.eval, exactly like ROSAC: same numbers for the model and its copy.
+    results = [evaluate(m, "RobustRooms-v0", "exhaustive", length=2, n_episodes=3, seed=0) for m in (model, loaded)]
+    assert results[0].to_dict()["task_success_rates"] == results[1].to_dict()["task_success_rates"]
+    assert len(results[0].task_success_rates) == K**2
+    random = evaluate(loaded, "RobustRooms-v0", "random", length=2, n_episodes=4, seed=0)
+    assert random.n_episodes == 4 and 0.0 <= random.success_rate <= 1.0
+    model.close()
+    # A loaded model trains on (fresh workers from the saved networks).
+    resumed = cls.load(path, env=gym.make("RobustRooms-v0"))
+    resumed.backend = "sequential"
+    resumed.learn(10**6, max_iterations=1, reset_num_timesteps=False)
+    assert resumed.iteration == 2 and resumed.num_timesteps > model.num_timesteps
+    resumed.close()
+
+
+class CountSteps(BaseCallback):
+    def __init__(self, stop_after: int | None = None) -> None:
+        super().__init__()
+        self.seen: list[int] = []
+        self.stop_after = stop_after
+
+    def _on_step(self) -> bool:
+        self.seen.append(self.num_timesteps)
+        return self.stop_after is None or self.n_calls < self.stop_after
+
+
+def test_callbacks_see_every_step_and_can_stop_training(tmp_path):
+    counter = CountSteps()
+    evaluation = RobustEvalCallback(
+        "RobustRooms-v0", eval_freq=500, length=2, adversaries=["random"], n_episodes=4, evaluate_at_end=False
+    )
+    checkpoints = CheckpointCallback(save_freq=K * STEPS, save_path=str(tmp_path), name_prefix="arosac")
+    model = tiny()
+    model.learn(2 * K * STEPS, callback=[counter, evaluation, checkpoints], progress_bar=False)
+    assert model.iteration == 2 and model.num_timesteps >= 2 * K * STEPS
+    assert len(counter.seen) == model.num_timesteps  # one on_step per env step used
+    first = model.iteration_log[0]["num_timesteps"]
+    assert set(counter.seen) == {first, model.num_timesteps}
+    # The evaluation is labelled with the steps the evaluated options had used.
+    assert [row["timesteps"] for row in evaluation.rows] == [first, model.num_timesteps]
+    assert len(list(tmp_path.glob("arosac_*_steps.zip"))) >= 1
+
+    stopper = CountSteps(stop_after=5)
+    model.learn(10**6, callback=stopper, reset_num_timesteps=False)
+    assert model.iteration == 3  # the iteration in flight finishes, then training stops
+    model.close()
+
+
+def test_registry_and_cli_train_arosac(tmp_path):
+    from robust_options.cli import main
+
+    for name, cls in (("arosac", AROSAC), ("dagger", DAGGER), ("naive", NAIVE)):
+        spec = get_algorithm(name)
+        assert spec.hyperparameters("RobustRooms-v0")["learning_rate"] == 1e-2
+        assert isinstance(spec.make(gym.make("RobustRooms-v0"), seed=0, backend="sequential"), cls)
+    out = tmp_path / "run"
+    code = main(
+        [
+            "train", "rooms", "--algo", "dagger", "--steps", "500", "--out", str(out), "--no-progress",
+            "--eval-freq", "0", "--checkpoint-freq", "0",
+            "--set", "steps_per_iteration=100", "--set", "n_rollouts=2", "--set", "learning_starts=50",
+            "--set", "backend='sequential'", "--set", "policy_kwargs={'net_arch': [8, 8]}",
+        ]
+    )  # fmt: skip
+    assert code == 0
+    run = json.loads((out / "run.json").read_text())
+    assert run["status"] == "finished" and run["num_timesteps"] >= 500
+    loaded = DAGGER.load(out / "model.zip")
+    assert loaded.num_timesteps == run["num_timesteps"]
+    assert (
+        main(["evaluate", str(out), "--adversary", "random", "--length", "2", "--episodes", "3", "--no-progress"]) == 0
+    )
+
+
+def test_defaults_follow_the_paper():
+    rooms = AROSAC(gym.make("RobustRooms-v0"), backend="sequential", seed=0)
+    assert (rooms.learning_rate, rooms.ent_coef, rooms.batch_size) == (1e-2, 0.05, 100)
+    assert rooms.policy_kwargs["net_arch"] == [64, 64]
+    assert (rooms.steps_per_iteration, rooms.n_rollouts, rooms.initial_state_mix) == (10_000, 100, 0.75)
+    assert rooms.tau == 0.005 and rooms.gamma == 0.99
+    assert isinstance(rooms.policy, MultiTaskPolicy)
+    naive = NAIVE(gym.make("RobustRooms-v0"), backend="sequential", seed=0)
+    assert naive.n_rollouts == 0 and naive.start_distribution == "naive"
+
+
+def test_bad_arguments_are_refused():
+    env = gym.make("RobustRooms-v0")
+    for kwargs, match in [
+        (dict(steps_per_iteration=0), "steps_per_iteration"),
+        (dict(n_rollouts=-1), "n_rollouts"),
+        (dict(initial_state_mix=1.5), "initial_state_mix"),
+        (dict(backend="threads"), "backend"),
+        (dict(n_workers=0), "n_workers"),
+        (dict(learning_rate=lambda progress: 1e-3), "learning_rate"),
+        (dict(ent_coef="sometimes"), "ent_coef"),
+        (dict(tau=0.0), "tau"),
+        (dict(gamma=1.0), "gamma"),
+        (dict(policy_kwargs=dict(share_features_extractor=True)), "policy_kwargs"),
+        (dict(seed=-1), "seed"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            AROSAC(env, **kwargs)
+    with pytest.raises(ValueError, match="multi-task env"):
+        AROSAC(gym.make("Pendulum-v1"))
+    with pytest.raises(ValueError, match="total_timesteps"):
+        tiny().learn(0)
+
+
+def test_a_loaded_model_without_an_env_cannot_train(tmp_path):
+    model = tiny()
+    model.save(tmp_path / "untrained.zip")
+    loaded = AROSAC.load(tmp_path / "untrained.zip")
+    with pytest.raises(ValueError, match="no env"):
+        loaded.learn(100)
