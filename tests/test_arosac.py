@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import tempfile
 
 import gymnasium as gym
 import numpy as np
@@ -200,7 +201,8 @@ def trainer_config(**overrides) -> TrainerConfig:
     return TrainerConfig(**options)
 
 
-def test_trainer_keeps_its_buffer_and_relabels_old_completions_with_the_new_value():
+def test_trainer_keeps_its_buffer_and_relabels_old_completions_with_the_new_value(tmp_path, monkeypatch):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # where SB3's default logger makes folders
     env = NearExitRooms()
     spec = PolicySpec(env.observation_space, env.action_space, net_arch=[8, 8])
     th.manual_seed(0)
@@ -229,6 +231,7 @@ def test_trainer_keeps_its_buffer_and_relabels_old_completions_with_the_new_valu
     np.testing.assert_allclose(raised - old, 10.0, atol=0.3)  # V~ resampled, but shifted by 10
     others = np.setdiff1d(np.arange(100), completions)
     np.testing.assert_array_equal(buffer.rewards[others, 0], before[others])
+    assert list(tmp_path.glob("SB3-*")) == []  # no SB3 log folder per learn() call
     trainer.close()
 
 

@@ -40,6 +40,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
@@ -455,6 +456,9 @@ class SubtaskTrainer:
             verbose=0,
         )
         load_sac_weights(self.model.policy, weights)
+        # A logger of its own, writing nowhere: left to SB3, every learn() call (one per iteration)
+        # would configure a fresh logger and create an empty SB3-<date> folder in the temp dir.
+        self.model.set_logger(Logger(folder=None, output_formats=[]))
 
     def ent_coef_value(self) -> float:
         """The SAC's current entropy coefficient alpha."""
