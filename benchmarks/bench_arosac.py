@@ -255,7 +255,7 @@ def markdown(results: dict[str, Any]) -> str:
             "other jobs on the machine do not inflate): the subtask trainings' total divided by the larger of the "
             "busiest worker's share and the total spread over the machine's cores. With 3 equal subtask trainings, "
             "2 workers run 2 of them one after the other, so 1.5x is their ceiling; 3 processes on 2 cores can "
-            "reach 2x.",
+            "reach 2x. AROSAC's default for local processes is one per subtask (the 3-worker row).",
             "",
         ]
     if "quality" in results:
@@ -318,7 +318,7 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", default=["arosac", "dagger", "naive"], choices=[*METHODS, "rosac"])
     parser.add_argument("--rosac-steps", type=int, default=0, help="also train ROSAC for this many env steps")
     parser.add_argument(
-        "--n-workers", type=int, default=None, help="workers of the quality runs (default min(K, CPUs))"
+        "--n-workers", type=int, default=None, help="workers of the quality runs (default: AROSAC's, one process per subtask)"
     )
     parser.add_argument("--resume", action="store_true", help="keep finished quality runs of the same budget")
     parser.add_argument("--eval-episodes", type=int, default=20, help="episodes per task for the exhaustive adversary")

@@ -15,6 +15,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
 import robust_options  # noqa: F401  (registers the envs)
 from robust_options.algos import AROSAC, DAGGER, NAIVE, MultiTaskPolicy
+from robust_options.algos import arosac as arosac_module
 from robust_options.algos.parallel import SequentialBackend, assign_subtasks
 from robust_options.algos.registry import get_algorithm
 from robust_options.algos.subtask_training import (
@@ -455,6 +456,12 @@ def test_defaults_follow_the_paper():
     assert isinstance(rooms.policy, MultiTaskPolicy)
     naive = NAIVE(gym.make("RobustRooms-v0"), backend="sequential", seed=0)
     assert naive.n_rollouts == 0 and naive.start_distribution == "naive"
+
+
+@pytest.mark.parametrize(("cpus", "expected"), [(1, 1), (2, 3), (16, 3)])
+def test_local_processes_default_to_one_per_subtask(monkeypatch, cpus, expected):
+    monkeypatch.setattr(arosac_module.os, "sched_getaffinity", lambda pid: set(range(cpus)), raising=False)
+    assert arosac_module._default_workers(K) == expected
 
 
 def test_bad_arguments_are_refused():
