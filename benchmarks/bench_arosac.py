@@ -318,7 +318,10 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", default=["arosac", "dagger", "naive"], choices=[*METHODS, "rosac"])
     parser.add_argument("--rosac-steps", type=int, default=0, help="also train ROSAC for this many env steps")
     parser.add_argument(
-        "--n-workers", type=int, default=None, help="workers of the quality runs (default: AROSAC's, one process per subtask)"
+        "--n-workers",
+        type=int,
+        default=None,
+        help="workers of the quality runs (default: AROSAC's, one process per subtask)",
     )
     parser.add_argument("--resume", action="store_true", help="keep finished quality runs of the same budget")
     parser.add_argument("--eval-episodes", type=int, default=20, help="episodes per task for the exhaustive adversary")
