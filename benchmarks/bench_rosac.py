@@ -36,15 +36,30 @@ PAPER = dict(learning_rate=1e-2, ent_coef=0.05, tau=0.005, gamma=0.99)
 
 
 def make_rosac(seed: int, learning_starts: int, relabel: bool = True) -> ROSAC:
-    return ROSAC("MultiTaskPolicy", gym.make("RobustRooms-v0"), seed=seed, learning_starts=learning_starts,
-                 batch_size=100, relabel="auto" if relabel else False, policy_kwargs=dict(net_arch=[64, 64]), **PAPER)
+    return ROSAC(
+        "MultiTaskPolicy",
+        gym.make("RobustRooms-v0"),
+        seed=seed,
+        learning_starts=learning_starts,
+        batch_size=100,
+        relabel="auto" if relabel else False,
+        policy_kwargs=dict(net_arch=[64, 64]),
+        **PAPER,
+    )
 
 
 def make_sac(seed: int, learning_starts: int):
     from stable_baselines3 import SAC
 
-    return SAC("MultiInputPolicy", gym.make("RobustRooms-v0"), seed=seed, learning_starts=learning_starts,
-               batch_size=300, policy_kwargs=dict(net_arch=[64, 64]), **PAPER)
+    return SAC(
+        "MultiInputPolicy",
+        gym.make("RobustRooms-v0"),
+        seed=seed,
+        learning_starts=learning_starts,
+        batch_size=300,
+        policy_kwargs=dict(net_arch=[64, 64]),
+        **PAPER,
+    )
 
 
 def throughput(steps: int, repeats: int, warmup: int) -> dict:
@@ -90,12 +105,15 @@ def robustness(steps: int, seeds: list[int], episodes: int) -> dict:
                 train_time = time.perf_counter() - start
                 RUNS.mkdir(parents=True, exist_ok=True)
                 model.save(path)
-            worst = evaluate(model, "RobustRooms-v0", "exhaustive", length=5, n_episodes=episodes, seed=seed,
-                             progress_bar=False)
-            rand = evaluate(model, "RobustRooms-v0", "random", length=5, n_episodes=100, seed=seed,
-                            progress_bar=False)
+            worst = evaluate(
+                model, "RobustRooms-v0", "exhaustive", length=5, n_episodes=episodes, seed=seed, progress_bar=False
+            )
+            rand = evaluate(model, "RobustRooms-v0", "random", length=5, n_episodes=100, seed=seed, progress_bar=False)
             row = {
-                "method": name, "seed": seed, "steps": steps, "train_time_s": train_time,
+                "method": name,
+                "seed": seed,
+                "steps": steps,
+                "train_time_s": train_time,
                 "worst_case_success": worst.worst_task_success_rate,
                 "worst_task": list(worst.worst_task) if worst.worst_task is not None else None,
                 "worst_task_subtasks": worst.mean_subtasks_completed,  # exhaustive: on the worst task
@@ -110,8 +128,13 @@ def robustness(steps: int, seeds: list[int], episodes: int) -> dict:
         mine = [r for r in rows if r["method"] == name]
         summary[name] = {
             key: {"mean": statistics.fmean(r[key] for r in mine), "per_seed": [round(r[key], 3) for r in mine]}
-            for key in ("worst_case_success", "worst_task_subtasks", "mean_success_over_tasks", "random_success",
-                        "random_mean_subtasks")
+            for key in (
+                "worst_case_success",
+                "worst_task_subtasks",
+                "mean_success_over_tasks",
+                "random_success",
+                "random_mean_subtasks",
+            )
         }
     return {
         "benchmark": f"robustness on RobustRooms-v0 after {steps} env steps (exhaustive: 243 tasks x {episodes})",
@@ -144,9 +167,15 @@ def main() -> None:
     if args.mode == "throughput":
         steps = args.steps or (300 if args.quick else 2_000)
         result = throughput(steps, 2 if args.quick else args.repeats, warmup=300 if args.quick else 1_000)
-        lines = ["# ROSAC training throughput on RobustRooms-v0", "",
-                 f"{result['repeats']} interleaved repeats x {steps:,} training steps, median env steps/s, "
-                 f"torch threads = {args.threads}.", "", "| method | steps/s | vs SAC |", "|---|---|---|"]
+        lines = [
+            "# ROSAC training throughput on RobustRooms-v0",
+            "",
+            f"{result['repeats']} interleaved repeats x {steps:,} training steps, median env steps/s, "
+            f"torch threads = {args.threads}.",
+            "",
+            "| method | steps/s | vs SAC |",
+            "|---|---|---|",
+        ]
         lines += [f"| {k} | {v} | {result['ratio_vs_sac'][k]}x |" for k, v in result["median_steps_per_second"].items()]
         lines += ["", f"Target ROSAC >= 1.0 x SAC: {'met' if result['target_met'] else 'NOT met'}."]
         write("rosac_throughput", result, lines)
@@ -154,11 +183,16 @@ def main() -> None:
         steps = args.steps or (3_000 if args.quick else 300_000)
         seeds = args.seeds[:1] if args.quick else args.seeds
         result = robustness(steps, seeds, 2 if args.quick else args.episodes)
-        lines = [f"# ROSAC vs SAC robustness on RobustRooms-v0 ({steps:,} env steps, seeds {seeds})", "",
-                 f"Exhaustive adversary: all 243 tasks of 5 subtasks, {args.episodes} episodes each (same start "
-                 "states for every task). Random adversary: 100 episodes. Means over seeds, per seed in brackets.", "",
-                 "| method | worst-task success | subtasks on the worst task | mean success over all tasks "
-                 "| success vs random | subtasks vs random |", "|---|---|---|---|---|---|"]
+        lines = [
+            f"# ROSAC vs SAC robustness on RobustRooms-v0 ({steps:,} env steps, seeds {seeds})",
+            "",
+            f"Exhaustive adversary: all 243 tasks of 5 subtasks, {args.episodes} episodes each (same start "
+            "states for every task). Random adversary: 100 episodes. Means over seeds, per seed in brackets.",
+            "",
+            "| method | worst-task success | subtasks on the worst task | mean success over all tasks "
+            "| success vs random | subtasks vs random |",
+            "|---|---|---|---|---|---|",
+        ]
         for name, s in result["summary"].items():
             lines.append(
                 f"| {name} | {s['worst_case_success']['mean']:.2f} {s['worst_case_success']['per_seed']} | "

@@ -29,14 +29,24 @@ def main() -> None:
 
     rosac = ROSAC("MultiTaskPolicy", gym.make("RobustRooms-v0"), seed=args.seed)  # the paper's settings
     rosac.learn(args.steps, progress_bar=True)
-    sac = SAC("MultiInputPolicy", gym.make("RobustRooms-v0"), seed=args.seed, learning_rate=1e-2, ent_coef=0.05,
-              batch_size=300, learning_starts=10_000, policy_kwargs=dict(net_arch=[64, 64]))
+    sac = SAC(
+        "MultiInputPolicy",
+        gym.make("RobustRooms-v0"),
+        seed=args.seed,
+        learning_rate=1e-2,
+        ent_coef=0.05,
+        batch_size=300,
+        learning_starts=10_000,
+        policy_kwargs=dict(net_arch=[64, 64]),
+    )
     sac.learn(args.steps, progress_bar=True)
 
     for name, model in (("ROSAC", rosac), ("SAC", sac)):
         worst = evaluate(model, "RobustRooms-v0", "exhaustive", length=5, n_episodes=20, seed=0, progress_bar=False)
-        print(f"{name}: worst task {list(worst.worst_task)} succeeds {worst.worst_task_success_rate:.0%}; "
-              f"over all tasks {worst.success_rate:.0%}, {worst.mean_subtasks_completed:.2f} subtasks on average")
+        print(
+            f"{name}: worst task {list(worst.worst_task)} succeeds {worst.worst_task_success_rate:.0%}; "
+            f"over all tasks {worst.success_rate:.0%}, {worst.mean_subtasks_completed:.2f} subtasks on average"
+        )
 
 
 if __name__ == "__main__":

@@ -26,8 +26,10 @@ def main() -> None:
         elif agent == "adversary":
             allowed = np.flatnonzero(observation["action_mask"])
             action = int(rng.choice(allowed))
-            print(f"adversary: after {game.unwrapped.subtasks[observation['completed_subtask']]!r}, "
-                  f"next {game.unwrapped.subtasks[action]!r}")
+            print(
+                f"adversary: after {game.unwrapped.subtasks[observation['completed_subtask']]!r}, "
+                f"next {game.unwrapped.subtasks[action]!r}"
+            )
         else:
             action = game.action_space(agent).sample()
         game.step(action)
