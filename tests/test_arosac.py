@@ -406,7 +406,7 @@ def test_callbacks_see_every_step_and_can_stop_training(tmp_path):
     )
     checkpoints = CheckpointCallback(save_freq=K * STEPS, save_path=str(tmp_path), name_prefix="arosac")
     model = tiny()
-    model.learn(2 * K * STEPS, callback=[counter, evaluation, checkpoints], progress_bar=False)
+    model.learn(2 * K * STEPS, callback=[counter, evaluation, checkpoints], progress_bar=True)
     assert model.iteration == 2 and model.num_timesteps >= 2 * K * STEPS
     assert len(counter.seen) == model.num_timesteps  # one on_step per env step used
     first = model.iteration_log[0]["num_timesteps"]
