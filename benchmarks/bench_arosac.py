@@ -17,7 +17,8 @@ another results file in and rewrites the report):
   adversary (100 episodes), both with deterministic actions.
 
 The paper's budget is ``--iterations 50 --steps-per-iteration 10000 --seeds 0 1 2`` (and ROSAC
-for 500k steps); on two shared cores that is days, so the defaults are a reduced budget.
+for 500k steps); on two cores that is about 11 hours, so the defaults are a reduced budget
+(15 x 5000 steps, seeds 0-2: about 75 min on 2 cores, enough for AROSAC's options to form).
 
     python benchmarks/bench_arosac.py all                      # reduced budget, results/arosac.{json,md}
     python benchmarks/bench_arosac.py quality --iterations 50 --steps-per-iteration 10000 --rosac-steps 500000
@@ -312,7 +313,7 @@ def main() -> None:
     parser.add_argument("--speedup-steps", type=int, default=2000, help="SAC steps per subtask per timed iteration")
     parser.add_argument("--speedup-repeats", type=int, default=3, help="interleaved timed rounds")
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2, 3], help="worker counts to time")
-    parser.add_argument("--iterations", type=int, default=8, help="AROSAC/DAGGER/NAIVE iterations (paper: 50)")
+    parser.add_argument("--iterations", type=int, default=15, help="AROSAC/DAGGER/NAIVE iterations (paper: 50)")
     parser.add_argument("--steps-per-iteration", type=int, default=5000, help="SAC steps per subtask (paper: 10000)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--methods", nargs="+", default=["arosac", "dagger", "naive"], choices=[*METHODS, "rosac"])
