@@ -62,6 +62,7 @@ from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from torch import nn
 
+from robust_options._validation import positive_int
 from robust_options.algos.parallel import BACKENDS, Backend, RayBackend, make_backend
 from robust_options.algos.policies import MultiTaskPolicy, check_multitask_spaces
 from robust_options.algos.rosac import env_id
@@ -155,13 +156,6 @@ def _default_workers(num_subtasks: int) -> int:
     """
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return 1 if cpus <= 1 else max(1, num_subtasks)
-
-
-def _positive_int(value: Any, name: str, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        rule = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
-        raise ValueError(f"{name} must be {rule}, got {value!r}")
-    return int(value)
 
 
 def _probability(value: Any, name: str, open_low: bool = False) -> float:
@@ -280,27 +274,27 @@ class AROSAC(BaseAlgorithm):
             seed=seed,
             supported_action_spaces=(spaces.Box,),
         )
-        self.steps_per_iteration = _positive_int(steps_per_iteration, "steps_per_iteration")
-        self.n_rollouts = _positive_int(n_rollouts, "n_rollouts", minimum=0)
+        self.steps_per_iteration = positive_int(steps_per_iteration, "steps_per_iteration")
+        self.n_rollouts = positive_int(n_rollouts, "n_rollouts", minimum=0)
         if self.start_distribution == "naive" and self.n_rollouts:
             raise ValueError(f"n_rollouts: {type(self).__name__} has no initial-state set D, so it takes no rollouts")
         self.initial_state_mix = _probability(initial_state_mix, "initial_state_mix")
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         self.backend = backend
-        self.n_workers = None if n_workers is None else _positive_int(n_workers, "n_workers")
+        self.n_workers = positive_int(n_workers, "n_workers", allow_none=True)
         self.ray_address = ray_address
-        self.batch_size = _positive_int(defaults["batch_size"] if batch_size is None else batch_size, "batch_size")
+        self.batch_size = positive_int(defaults["batch_size"] if batch_size is None else batch_size, "batch_size")
         self.ent_coef = defaults["ent_coef"] if ent_coef is None else ent_coef
         _initial_ent_coef(self.ent_coef)
-        self.buffer_size = _positive_int(buffer_size, "buffer_size")
-        self.learning_starts = _positive_int(learning_starts, "learning_starts", minimum=0)
+        self.buffer_size = positive_int(buffer_size, "buffer_size")
+        self.learning_starts = positive_int(learning_starts, "learning_starts", minimum=0)
         self.tau = _probability(tau, "tau", open_low=True)
         if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0.0 < gamma < 1.0:
             raise ValueError(f"gamma must lie in (0, 1), got {gamma!r}")
         self.gamma = float(gamma)
-        self.train_freq = _positive_int(train_freq, "train_freq")
-        self.gradient_steps = _positive_int(gradient_steps, "gradient_steps")
+        self.train_freq = positive_int(train_freq, "train_freq")
+        self.gradient_steps = positive_int(gradient_steps, "gradient_steps")
         self.target_entropy = target_entropy
         self.relabel_completions = bool(relabel_completions)
         self.rollout_deterministic = bool(rollout_deterministic)
@@ -456,10 +450,10 @@ class AROSAC(BaseAlgorithm):
         An iteration is never cut short, so training may overshoot by less than one iteration's
         steps. ``log_interval`` is in iterations.
         """
-        total_timesteps = _positive_int(total_timesteps, "total_timesteps")
-        log_interval = _positive_int(log_interval, "log_interval")
+        total_timesteps = positive_int(total_timesteps, "total_timesteps")
+        log_interval = positive_int(log_interval, "log_interval")
         if max_iterations is not None:
-            max_iterations = _positive_int(max_iterations, "max_iterations")
+            max_iterations = positive_int(max_iterations, "max_iterations")
         if self.env is None:
             raise ValueError(f"env: this {type(self).__name__} has no env to train on; pass one to load() or set_env()")
         total_timesteps, callback = self._setup_learn(

@@ -47,6 +47,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
+from robust_options._validation import positive_int
 from robust_options.algos.subtask_training import (
     FrozenValue,
     PolicySpec,
@@ -128,9 +129,7 @@ class Backend(abc.ABC):
     name = "backend"
 
     def __init__(self, n_workers: int) -> None:
-        if isinstance(n_workers, bool) or not isinstance(n_workers, (int, np.integer)) or n_workers < 1:
-            raise ValueError(f"n_workers must be a positive integer, got {n_workers!r}")
-        self.n_workers = int(n_workers)
+        self.n_workers = positive_int(n_workers, "n_workers")
         self.assignment: list[list[int]] = []
         self._sent_states: list[int] = []
         self.started = False

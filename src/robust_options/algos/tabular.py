@@ -39,6 +39,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from robust_options._validation import positive_int
 from robust_options.envs.finite import FiniteMultiTaskMDP
 
 __all__ = [
@@ -226,14 +227,6 @@ def bellman_operator(mdp: FiniteMultiTaskMDP, values: Any) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
-def _check_positive_int(value: Any, name: str, allow_none: bool = False) -> int | None:
-    if value is None and allow_none:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be a positive integer{' or None' if allow_none else ''}, got {value!r}")
-    return int(value)
-
-
 def _check_tolerance(value: Any, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise TypeError(f"{name} must be a number, got {type(value).__name__}")
@@ -270,7 +263,7 @@ def value_iteration(
     start = time.perf_counter()
     model = _Model(mdp)
     tol = _check_tolerance(tol, "tol")
-    max_iterations = _check_positive_int(max_iterations, "max_iterations")
+    max_iterations = positive_int(max_iterations, "max_iterations")
     values = _initial_iterate(model, initial_values)
     residuals = []
     converged = False
@@ -481,10 +474,10 @@ def async_value_iteration(
     start_time = time.perf_counter()
     model = _Model(mdp)
     tol = _check_tolerance(tol, "tol")
-    max_iterations = _check_positive_int(max_iterations, "max_iterations")
-    inner_steps = _check_positive_int(inner_steps, "inner_steps", allow_none=True)
-    max_policy_rounds = _check_positive_int(max_policy_rounds, "max_policy_rounds")
-    n_workers = _check_positive_int(n_workers, "n_workers")
+    max_iterations = positive_int(max_iterations, "max_iterations")
+    inner_steps = positive_int(inner_steps, "inner_steps", allow_none=True)
+    max_policy_rounds = positive_int(max_policy_rounds, "max_policy_rounds")
+    n_workers = positive_int(n_workers, "n_workers")
     if mp_context is not None and mp_context not in multiprocessing.get_all_start_methods():
         raise ValueError(
             f"mp_context must be one of {multiprocessing.get_all_start_methods()} or None, got {mp_context!r}"
@@ -646,7 +639,7 @@ def evaluate_options(
     if method not in ("auto", "policy_iteration", "value_iteration"):
         raise ValueError(f"method must be 'auto', 'policy_iteration' or 'value_iteration', got {method!r}")
     tol = _check_tolerance(tol, "tol")
-    max_iterations = _check_positive_int(max_iterations, "max_iterations")
+    max_iterations = positive_int(max_iterations, "max_iterations")
     probabilities, actions = _policy_probabilities(policy, model)
     if method == "auto":
         method = "policy_iteration" if model.K * model.S <= _DIRECT_SOLVE_LIMIT else "value_iteration"
@@ -862,7 +855,7 @@ def robust_q_learning(
     """
     start_time = time.perf_counter()
     model = _Model(mdp)
-    n_steps = _check_positive_int(n_steps, "n_steps")
+    n_steps = positive_int(n_steps, "n_steps")
     for value, name, low, high in (
         (learning_rate, "learning_rate", 0.0, 1.0),
         (learning_rate_exponent, "learning_rate_exponent", 0.0, 1.0),
@@ -874,7 +867,7 @@ def robust_q_learning(
         if not low <= value <= high or (name == "learning_rate" and value == 0):
             interval = "(0, 1]" if name == "learning_rate" else "[0, 1]"
             raise ValueError(f"{name} must lie in {interval}, got {value}")
-    episode_length = _check_positive_int(episode_length, "episode_length", allow_none=True)
+    episode_length = positive_int(episode_length, "episode_length", allow_none=True)
     if starts == "uniform":
         subtasks, states = np.nonzero(mdp.nonfinal)
         start_pairs = np.stack([subtasks, states], axis=1).astype(np.int64)

@@ -42,6 +42,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import logger, spaces
 
+from robust_options._validation import positive_int
 from robust_options.envs.rendering import HumanWindow
 
 StateT = TypeVar("StateT")
@@ -311,8 +312,8 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
         if not np.isfinite(completion_bonus):
             raise ValueError(f"completion_bonus must be finite, got {completion_bonus}")
         self.completion_bonus = float(completion_bonus)
-        self.subtask_time_limit = _positive_or_none(subtask_time_limit, "subtask_time_limit")
-        self.max_episode_steps = _positive_or_none(max_episode_steps, "max_episode_steps")
+        self.subtask_time_limit = positive_int(subtask_time_limit, "subtask_time_limit", allow_none=True)
+        self.max_episode_steps = positive_int(max_episode_steps, "max_episode_steps", allow_none=True)
         self.initial_subtask: int | None = (
             None if initial_subtask is None else parse_subtask(initial_subtask, names, "initial_subtask")
         )
@@ -658,14 +659,6 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
         if not space.contains(action):
             raise ValueError(f"action {action!r} is not in the action space {space}")
         return action
-
-
-def _positive_or_none(value: int | None, name: str) -> int | None:
-    if value is None:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be a positive integer or None, got {value!r}")
-    return int(value)
 
 
 def _check_adversary(adversary: Any) -> Adversary:

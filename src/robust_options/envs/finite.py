@@ -56,6 +56,7 @@ import numpy as np
 import scipy.sparse as sp
 from gymnasium import spaces
 
+from robust_options._validation import positive_int
 from robust_options.envs.core import Adversary, MultiTaskEnv, parse_subtask
 from robust_options.envs.rendering import Canvas
 
@@ -438,8 +439,7 @@ def random_finite_mdp(
     ``successors`` relation (default: any subtask may follow any).
     """
     for value, name in ((num_states, "num_states"), (num_actions, "num_actions"), (num_subtasks, "num_subtasks")):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        positive_int(value, name)
     ordinary = num_states - num_subtasks * final_per_subtask
     if final_per_subtask < 0 or ordinary < 1:
         raise ValueError(

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from robust_options._validation import positive_int
 from robust_options.envs.core import Adversary, AdversaryContext, RandomAdversary
 from robust_options.eval.rollouts import EnvPool, EpisodeOutcome, EpisodeRequest, run_episodes
 
@@ -264,9 +265,7 @@ class MCTSAdversary(Adversary):
 
     def __post_init__(self) -> None:
         for name in ("n_simulations", "n_parallel"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+            positive_int(getattr(self, name), name)
         if not (isinstance(self.c, (int, float)) and math.isfinite(self.c) and self.c >= 0):
             raise ValueError(f"c must be a finite number >= 0, got {self.c!r}")
 
