@@ -28,11 +28,14 @@ import torch
 
 import robust_options
 from robust_options.algos import ROSAC
+from robust_options.algos.rosac import PAPER_HYPERPARAMETERS
 from robust_options.eval import evaluate
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RUNS = Path(__file__).resolve().parent.parent / "runs" / "bench_rosac"
-PAPER = dict(learning_rate=1e-2, ent_coef=0.05, tau=0.005, gamma=0.99)
+# The paper's Rooms settings, given to both methods alike (SB3's SAC would otherwise use its own).
+ROOMS = PAPER_HYPERPARAMETERS["RobustRooms-v0"]
+PAPER = dict(learning_rate=ROOMS["learning_rate"], ent_coef=ROOMS["ent_coef"], tau=0.005, gamma=0.99)
 
 
 def make_rosac(seed: int, learning_starts: int, relabel: bool = True) -> ROSAC:

@@ -65,7 +65,8 @@ from torch import nn
 from robust_options._validation import positive_int
 from robust_options.algos.parallel import BACKENDS, Backend, RayBackend, make_backend
 from robust_options.algos.policies import MultiTaskPolicy, check_multitask_spaces
-from robust_options.algos.rosac import env_id
+from robust_options.algos.rosac import GENERIC_HYPERPARAMETERS as ROSAC_GENERIC_HYPERPARAMETERS
+from robust_options.algos.rosac import PAPER_HYPERPARAMETERS, env_id
 from robust_options.algos.subtask_training import (
     PolicySpec,
     TrainerConfig,
@@ -79,14 +80,15 @@ __all__ = ["AROSAC", "AROSAC_HYPERPARAMETERS", "DAGGER", "NAIVE", "EnvFactory"]
 
 SelfAROSAC = TypeVar("SelfAROSAC", bound="AROSAC")
 
-# The paper's SAC settings for AROSAC, DAGGER and NAIVE (../shared/REFERENCE.md): batch per
-# subtask SAC; F1/10th's entropy weight is the reference code's 0.06 (the paper says 0.03).
+# The paper's SAC settings for AROSAC, DAGGER and NAIVE are ROSAC's (one table, in rosac.py):
+# ROSAC's batch is per subtask too, so it is each subtask SAC's batch. ``learning_starts`` is left
+# out: here it counts each subtask's own steps, and AROSAC's default is its own.
+_SETTINGS = ("learning_rate", "ent_coef", "batch_size", "net_arch")
 AROSAC_HYPERPARAMETERS: dict[str, dict[str, Any]] = {
-    "RobustRooms-v0": dict(learning_rate=1e-2, ent_coef=0.05, batch_size=100, net_arch=[64, 64]),
-    "RobustF110-v0": dict(learning_rate=1e-3, ent_coef=0.06, batch_size=128, net_arch=[128, 128]),
+    env: {key: settings[key] for key in _SETTINGS} for env, settings in PAPER_HYPERPARAMETERS.items()
 }
 # Other envs: SB3's SAC defaults.
-GENERIC_HYPERPARAMETERS: dict[str, Any] = dict(learning_rate=3e-4, ent_coef="auto", batch_size=256, net_arch=[256, 256])
+GENERIC_HYPERPARAMETERS: dict[str, Any] = {key: ROSAC_GENERIC_HYPERPARAMETERS[key] for key in _SETTINGS}
 
 # Roles in the seed derivation, so no two uses of the base seed share a stream.
 _SEED_SAC_INIT, _SEED_TRAIN, _SEED_ROLLOUT = 0, 1, 2
