@@ -181,7 +181,7 @@ def main() -> None:
         ]
         lines += [f"| {k} | {v} | {result['ratio_vs_sac'][k]}x |" for k, v in result["median_steps_per_second"].items()]
         lines += ["", f"Target ROSAC >= 1.0 x SAC: {'met' if result['target_met'] else 'NOT met'}."]
-        write("rosac_throughput", result, lines)
+        write("rosac_throughput" if not args.quick else "rosac_throughput_quick", result, lines)
     else:
         steps = args.steps or (3_000 if args.quick else 300_000)
         seeds = args.seeds[:1] if args.quick else args.seeds
