@@ -6,8 +6,7 @@ loads without torch and Stable-Baselines3, e.g. in its worker processes.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from robust_options._lazy import lazy_exports
 
 _EXPORTS = {
     "ALGORITHMS": "registry",
@@ -37,13 +36,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _EXPORTS:
-        raise AttributeError(f"module 'robust_options.algos' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"robust_options.algos.{_EXPORTS[name]}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
-
 import gymnasium as gym
 
+from robust_options._lazy import lazy_exports
 from robust_options.envs.core import (
     Adversary,
     AdversaryContext,
@@ -59,12 +57,7 @@ ENV_IDS: dict[str, str] = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _LAZY_EXPORTS:
-        raise AttributeError(f"module 'robust_options.envs' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"robust_options.envs.{_LAZY_EXPORTS[name]}"), name)
-    globals()[name] = value
-    return value
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY_EXPORTS)
 
 
 def register_envs() -> None:

@@ -13,9 +13,7 @@ The callback (Stable-Baselines3, torch) and the plots (matplotlib) are imported 
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
-
+from robust_options._lazy import lazy_exports
 from robust_options.eval.adversaries import (
     ExhaustiveAdversary,
     MCTSAdversary,
@@ -56,15 +54,11 @@ __all__ = [
 ]
 
 _LAZY = {
-    "RobustEvalCallback": "robust_options.eval.callbacks",
-    "PAPER_PANELS": "robust_options.eval.plots",
-    "learning_curves": "robust_options.eval.plots",
-    "load_eval_csv": "robust_options.eval.plots",
-    "plot_learning_curves": "robust_options.eval.plots",
+    "RobustEvalCallback": "callbacks",
+    "PAPER_PANELS": "plots",
+    "learning_curves": "plots",
+    "load_eval_csv": "plots",
+    "plot_learning_curves": "plots",
 }
 
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'robust_options.eval' has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY)
