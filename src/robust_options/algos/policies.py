@@ -260,10 +260,16 @@ class MultiTaskPolicy(BasePolicy):
         self, candidate_observations: np.ndarray, ent_coef: th.Tensor, generator: th.Generator | None = None
     ) -> np.ndarray:
         """``(K,)`` values V~(s''_k, k) of the post-jump observation of each candidate next subtask k."""
+        return self.batch_candidate_values(np.asarray(candidate_observations)[None], ent_coef, generator)[0]
+
+    def batch_candidate_values(
+        self, candidate_observations: np.ndarray, ent_coef: th.Tensor, generator: th.Generator | None = None
+    ) -> np.ndarray:
+        """``(M, K)``: :meth:`candidate_values` for ``M`` completions at once (candidates ``(M, K, *obs_shape)``)."""
         with th.no_grad():
             candidates = th.as_tensor(np.asarray(candidate_observations), device=self.device)
-            features = self.features(candidates).unsqueeze(1)  # (K, 1, d): candidate k for subtask k
-            return self.soft_value(features, ent_coef.to(self.device), generator=generator)[:, 0].cpu().numpy()
+            features = self.features(candidates).transpose(0, 1)  # (K, M, d): candidate k for subtask k
+            return self.soft_value(features, ent_coef.to(self.device), generator=generator).T.cpu().numpy()
 
     # ------------------------------------------------------------------ acting
     def route(self, observation: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:

@@ -295,10 +295,7 @@ class FrozenValue:
 
     def batch_candidate_values(self, candidate_observations: np.ndarray, generator: th.Generator) -> np.ndarray:
         """``(M, K)``: the same for ``M`` completions at once (candidates ``(M, K, *obs_shape)``)."""
-        with th.no_grad():
-            candidates = th.as_tensor(np.asarray(candidate_observations))
-            features = self.policy.features(candidates).transpose(0, 1)  # (K, M, d): candidate k for subtask k
-            return self.policy.soft_value(features, self.ent_coef, generator=generator).T.cpu().numpy()
+        return self.policy.batch_candidate_values(candidate_observations, self.ent_coef, generator=generator)
 
 
 # --------------------------------------------------------------------------------------------
