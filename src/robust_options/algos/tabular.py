@@ -293,6 +293,16 @@ def value_iteration(
 # --------------------------------------------------------------------------------------------
 
 
+def _subtask_q(
+    transitions: np.ndarray | sp.csr_matrix, rewards: np.ndarray, gamma: float, values: np.ndarray
+) -> np.ndarray:
+    """``(A, S)``: ``R_sigma(s, a) + gamma sum_s' P(s'|s, a) values[s']`` for one subtask's rewards."""
+    q = np.asarray(transitions @ values).reshape(rewards.shape)
+    q *= gamma
+    q += rewards
+    return q
+
+
 def _subtask_steps(
     transitions: np.ndarray | sp.csr_matrix,
     rewards: np.ndarray,
@@ -308,13 +318,9 @@ def _subtask_steps(
     (``[[V]](s, sigma)``: the reward for reaching F_sigma, after which ``M_sigma^V`` sits in its dead
     state with value 0). Returns ``(values (S,), steps)``.
     """
-    num_actions, num_states = rewards.shape
     values = start.copy()
     for _ in range(steps):
-        q = np.asarray(transitions @ values).reshape(num_actions, num_states)
-        q *= gamma
-        q += rewards
-        values = q.max(axis=0)
+        values = _subtask_q(transitions, rewards, gamma, values).max(axis=0)
         values[final_states] = boundary
     return values, steps
 
@@ -345,9 +351,7 @@ def _subtask_solve(
     previous = None
     rounds = 0
     while rounds < max_rounds:
-        q = np.asarray(transitions @ values).reshape(num_actions, num_states)
-        q *= gamma
-        q += rewards
+        q = _subtask_q(transitions, rewards, gamma, values)
         policy = q.argmax(axis=0)
         if previous is not None:
             margin = 1e-12 * max(1.0, float(np.abs(values).max()))
