@@ -47,6 +47,7 @@ unit cells (``scale`` cells per unit for a finer one), built as a :class:`Finite
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -304,8 +305,6 @@ class FiniteMultiTaskMDP:
         for matrix in (self.stacked_transitions, self.jump_matrix):
             if isinstance(matrix, np.ndarray):
                 matrix.setflags(write=False)
-        self._transition_csr: sp.csr_matrix | None = None
-        self._jump_csr: sp.csr_matrix | None = None
 
     def _build_jumps(self, jumps: Any) -> None:
         """Keep the rows of T at final states as ``jump_matrix`` ``(N_F, S)``; check the jump assumption."""
@@ -364,14 +363,14 @@ class FiniteMultiTaskMDP:
 
     def transition_probabilities(self, state: int, action: int) -> tuple[np.ndarray, np.ndarray]:
         """``(next_states, probabilities)``: the support of ``P(. | state, action)`` and its weights."""
-        return _row(self._transitions_as_csr(), int(action) * self.num_states + int(state))
+        return _row(self._transition_csr, int(action) * self.num_states + int(state))
 
     def jump_probabilities(self, subtask: int, state: int) -> tuple[np.ndarray, np.ndarray]:
         """``(next_states, probabilities)`` of ``T_subtask(. | state)``; ``state`` must be in F_subtask."""
         index = int(self.final_index[int(subtask), int(state)])
         if index < 0:
             raise ValueError(f"state {state} is not final for subtask {self.subtask_names[int(subtask)]!r}")
-        return _row(self._jumps_as_csr(), index)
+        return _row(self._jump_csr, index)
 
     def dense_transitions(self) -> np.ndarray:
         """``P`` as a dense ``(S, A, S)`` array (a copy; for small MDPs)."""
@@ -386,17 +385,14 @@ class FiniteMultiTaskMDP:
         out[self.final_subtasks, self.final_states] = jumps
         return out
 
-    def _transitions_as_csr(self) -> sp.csr_matrix:
-        if self._transition_csr is None:
-            self._transition_csr = sp.csr_matrix(self.stacked_transitions)
-            self._transition_csr.eliminate_zeros()
-        return self._transition_csr
+    # CSR copies for reading one row's support (built on first use; the env samples from them).
+    @functools.cached_property
+    def _transition_csr(self) -> sp.csr_matrix:
+        return _csr_without_zeros(self.stacked_transitions)
 
-    def _jumps_as_csr(self) -> sp.csr_matrix:
-        if self._jump_csr is None:
-            self._jump_csr = sp.csr_matrix(self.jump_matrix)
-            self._jump_csr.eliminate_zeros()
-        return self._jump_csr
+    @functools.cached_property
+    def _jump_csr(self) -> sp.csr_matrix:
+        return _csr_without_zeros(self.jump_matrix)
 
     def __repr__(self) -> str:
         kind = "sparse" if self.is_sparse else "dense"
@@ -404,6 +400,12 @@ class FiniteMultiTaskMDP:
             f"FiniteMultiTaskMDP(S={self.num_states}, A={self.num_actions}, K={self.num_subtasks}, "
             f"gamma={self.gamma}, {kind}, subtasks={self.subtask_names})"
         )
+
+
+def _csr_without_zeros(matrix: Any) -> sp.csr_matrix:
+    csr = sp.csr_matrix(matrix)
+    csr.eliminate_zeros()
+    return csr
 
 
 def _row(matrix: sp.csr_matrix, row: int) -> tuple[np.ndarray, np.ndarray]:
