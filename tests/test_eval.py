@@ -27,6 +27,7 @@ from robust_options.envs.core import Adversary, FixedTaskAdversary, RandomAdvers
 from robust_options.envs.rooms import RoomsEnv
 from robust_options.eval import (
     EnvPool,
+    EpisodeRequest,
     EvaluationResult,
     ExhaustiveAdversary,
     MCTSAdversary,
@@ -34,6 +35,7 @@ from robust_options.eval import (
     count_tasks,
     enumerate_tasks,
     evaluate,
+    run_episodes,
 )
 
 ENV_ID = "RobustRooms-v0"
@@ -361,6 +363,23 @@ def test_one_predict_call_per_step_for_the_whole_batch():
     result = evaluate(policy, ENV_ID, "random", length=2, n_episodes=32, seed=0, batch_size=32, progress_bar=False)
     # 32 safe episodes of the same length run in lockstep: far fewer calls than env steps.
     assert policy.calls * 32 >= result.env_steps > policy.calls * 16
+
+
+def test_on_step_sees_every_reset_and_step_with_the_env_that_took_it():
+    pool = EnvPool.from_env(ENV_ID)
+    requests = [EpisodeRequest(options={"task": ["right", "up"]}, seed=seed) for seed in range(6)]
+    seen = []
+    starts = []
+
+    def on_step(env, info):
+        seen.append(info)
+        if info is None or info.get("next_subtask") is not None:
+            starts.append(env.unwrapped.current_subtask)
+
+    steps = run_episodes(SAFE, pool, requests, batch_size=4, on_step=on_step)
+    assert sum(info is None for info in seen) == len(requests)  # one call per reset
+    assert len(seen) - len(requests) == steps  # and one per env step
+    assert starts.count(RIGHT) == starts.count(UP) == len(requests)  # each subtask starts once per episode
 
 
 def test_the_training_episode_cap_is_lifted_for_long_tasks():

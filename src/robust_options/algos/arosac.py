@@ -75,6 +75,7 @@ from robust_options.algos.subtask_training import (
     value_payload,
 )
 from robust_options.envs.core import get_multitask_env
+from robust_options.eval.rollouts import EnvPool, EpisodeRequest, run_episodes
 
 __all__ = ["AROSAC", "AROSAC_HYPERPARAMETERS", "DAGGER", "NAIVE", "EnvFactory"]
 
@@ -319,7 +320,7 @@ class AROSAC(BaseAlgorithm):
         self.subtask_names: tuple[str, ...] | None = None
         # Process-local state, never saved.
         self._backend: Backend | None = None
-        self._rollout_envs: list[gym.Env] | None = None
+        self._rollout_pool: Any = None  # an EnvPool of the D rollouts' envs, built on first use
         self._env_factory: EnvFactory | None = None
         if self.env is not None:
             check_multitask_spaces(self.observation_space, self.action_space)
@@ -425,9 +426,9 @@ class AROSAC(BaseAlgorithm):
         if self._backend is not None:
             self._backend.close()
             self._backend = None
-        for env in self._rollout_envs or []:
-            env.close()
-        self._rollout_envs = None
+        if self._rollout_pool is not None:
+            self._rollout_pool.close()
+        self._rollout_pool = None
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         """Train on ``env`` from now on (same spaces); the workers restart with the current networks."""
@@ -544,73 +545,41 @@ class AROSAC(BaseAlgorithm):
         return True
 
     # ------------------------------------------------------------------ DAgger aggregation
-    def _rollout_env_copies(self) -> list[gym.Env]:
-        if self._rollout_envs is None:
-            self._rollout_envs = []
-        while len(self._rollout_envs) < self.n_rollouts:
-            env = self._env_factory()
-            get_multitask_env(env).set_adversary(None)  # a uniformly random adversary
-            self._rollout_envs.append(env)
-        return self._rollout_envs[: self.n_rollouts]
-
-    def _rollout_actions(self, observations: dict[str, np.ndarray], generator: th.Generator) -> np.ndarray:
-        with th.no_grad():
-            batch = {key: th.as_tensor(value, device=self.device) for key, value in observations.items()}
-            stacked, subtask = self.policy.route(batch)
-            if self.rollout_deterministic:
-                actions = th.tanh(self.policy.actor.distribution(stacked)[0])
-            else:
-                actions = self.policy.actor.action_log_prob(stacked, generator=generator)[0]
-            actions = actions[subtask, th.arange(len(subtask), device=actions.device)]
-        return self.policy.unscale_action(actions.cpu().numpy())
-
     def _collect_initial_states(self) -> tuple[int, list[int], list[list[Any]]]:
         """Whole-task rollouts against a random adversary: ``(env steps, subtasks completed, new D entries)``."""
-        envs = self._rollout_env_copies()
+        if self._rollout_pool is None:
+            # Training-style episodes: the env's own start distribution and episode cap.
+            self._rollout_pool = EnvPool(factory=self._env_factory, lift_episode_cap=False)
         sequence = np.random.SeedSequence(entropy=int(self.seed), spawn_key=(_SEED_ROLLOUT, self.iteration))
         resets, noise = sequence.spawn(2)
-        reset_seeds = resets.generate_state(len(envs))
         generator = th.Generator(device=self.device).manual_seed(int(noise.generate_state(1)[0]))
         new_states: list[list[Any]] = [[] for _ in range(self.num_subtasks)]
+        completed: list[int] = []
 
-        def record(env: gym.Env) -> None:
-            multitask = get_multitask_env(env)
-            new_states[multitask.current_subtask].append(copy.deepcopy(multitask.state))
+        def record(env: gym.Env, info: dict[str, Any] | None) -> None:
+            # A subtask starts at the reset (info None) and after every jump.
+            if info is None or info.get("next_subtask") is not None:
+                multitask = get_multitask_env(env)
+                new_states[multitask.current_subtask].append(copy.deepcopy(multitask.state))
 
-        observations: list[dict[str, Any]] = []
-        for env, seed in zip(envs, reset_seeds):
-            observation, _ = env.reset(seed=int(seed))
-            observations.append(observation)
-            record(env)
-        alive = list(range(len(envs)))
-        steps, completed = 0, []
-        while alive:
-            batch = {
-                "observation": np.stack([observations[i]["observation"] for i in alive]),
-                "subtask": np.array([observations[i]["subtask"] for i in alive], dtype=np.int64),
-            }
-            actions = self._rollout_actions(batch, generator)
-            still = []
-            for action, i in zip(actions, alive):
-                observation, _, terminated, truncated, info = envs[i].step(action)
-                steps += 1
-                observations[i] = observation
-                if info.get("next_subtask") is not None:
-                    record(envs[i])
-                if terminated or truncated:
-                    completed.append(int(info["subtasks_completed"]))
-                else:
-                    still.append(i)
-            alive = still
+        steps = run_episodes(
+            _RolloutPolicy(self, generator),
+            self._rollout_pool,
+            [EpisodeRequest(options={}, seed=int(seed)) for seed in resets.generate_state(self.n_rollouts)],
+            batch_size=self.n_rollouts,
+            deterministic=self.rollout_deterministic,
+            on_outcome=lambda _, outcome: completed.append(outcome.subtasks_completed),
+            on_step=record,
+        )
         return steps, completed, new_states
 
     # ------------------------------------------------------------------ SB3 plumbing
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_backend", "_env_factory", "_rollout_envs"]
+        return [*super()._excluded_save_params(), "_backend", "_env_factory", "_rollout_pool"]
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        for name in ("_backend", "_rollout_envs"):
+        for name in ("_backend", "_rollout_pool"):
             state[name] = None
         return state
 
@@ -619,6 +588,25 @@ class AROSAC(BaseAlgorithm):
             f"{type(self).__name__}(iteration={self.iteration}, num_timesteps={self.num_timesteps}, "
             f"steps_per_iteration={self.steps_per_iteration}, backend={self.backend!r})"
         )
+
+
+class _RolloutPolicy:
+    """The options as ``run_episodes`` calls them: ``predict`` with AROSAC's seeded rollout noise."""
+
+    def __init__(self, model: AROSAC, generator: th.Generator) -> None:
+        self.model, self.generator = model, generator
+
+    def predict(self, observations: dict[str, np.ndarray], deterministic: bool = False) -> tuple[np.ndarray, None]:
+        policy = self.model.policy
+        with th.no_grad():
+            batch = {key: th.as_tensor(value, device=self.model.device) for key, value in observations.items()}
+            stacked, subtask = policy.route(batch)
+            if deterministic:
+                actions = th.tanh(policy.actor.distribution(stacked)[0])
+            else:
+                actions = policy.actor.action_log_prob(stacked, generator=self.generator)[0]
+            actions = actions[subtask, th.arange(len(subtask), device=actions.device)]
+        return policy.unscale_action(actions.cpu().numpy()), None
 
 
 class DAGGER(AROSAC):

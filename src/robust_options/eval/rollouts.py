@@ -208,14 +208,16 @@ def run_episodes(
     batch_size: int,
     deterministic: bool = True,
     on_outcome: Callable[[EpisodeRequest, EpisodeOutcome], None] | None = None,
+    on_step: Callable[[gym.Env, dict[str, Any] | None], None] | None = None,
     progress: Any = None,
 ) -> int:
     """Run every episode of ``requests`` with ``policy`` on up to ``batch_size`` copies; return env steps.
 
     ``requests`` is consumed lazily: the next request is drawn only when a slot is free, right after
     ``on_outcome`` has seen the episode that freed it, so a search adversary (MCTS) can choose each
-    new episode from everything finished so far. ``progress`` (a tqdm bar or ``None``) advances by
-    one per finished episode.
+    new episode from everything finished so far. ``on_step(env, info)`` sees every env right after
+    each of its resets (``info=None``) and steps (AROSAC records where subtasks start). ``progress``
+    (a tqdm bar or ``None``) advances by one per finished episode.
     """
     if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
         raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
@@ -234,6 +236,8 @@ def run_episodes(
         multitasks[index].set_adversary(request.adversary)
         observation, _ = envs[index].reset(seed=int(request.seed), options=dict(request.options))
         slots[index] = _Slot(request, observation)
+        if on_step is not None:
+            on_step(envs[index], None)
 
     for index in range(len(envs)):
         start(index)
@@ -258,6 +262,8 @@ def run_episodes(
             observation, _, terminated, truncated, info = envs[index].step(actions[row])
             slot.steps += 1
             total_steps += 1
+            if on_step is not None:
+                on_step(envs[index], info)
             if not (terminated or truncated):
                 slot.observation = observation
                 continue
