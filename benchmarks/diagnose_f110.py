@@ -218,9 +218,8 @@ def markdown(result: dict[str, Any]) -> str:
         "|---|---|---|---|---|---|",
     ]
     for name, s in long["segments"].items():
-        lines.append(
-            f"| {name} | {s['attempts']} | {s['complete']} | {s['crash']} | {s['timeout']} | {_fmt(s['completion_rate'])} |"
-        )
+        counts = f"{s['attempts']} | {s['complete']} | {s['crash']} | {s['timeout']}"
+        lines.append(f"| {name} | {counts} | {_fmt(s['completion_rate'])} |")
     lines += ["", "Value estimate V~(jump(s), s') of the next segment at each jump, by that segment's fate:", ""]
     lines += ["| fate of the next segment | n | mean V~ | std |", "|---|---|---|---|"]
     for fate, v in long["value_on_entry"].items():
