@@ -201,6 +201,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the same for every method)")
     parser.add_argument("--quick", action="store_true", help="smoke run")
+    parser.add_argument(
+        "--name", default="throughput", help="stem of the results files (e.g. one per machine: results/NAME.{json,md})"
+    )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     steps = args.steps or (30 if args.quick else 200)
@@ -228,7 +231,7 @@ def main() -> None:
     result["gather_ms_f110_batch_640"] = gather(repeats=20 if args.quick else 200)
     result["robust_options"] = robust_options.__version__
     RESULTS.mkdir(exist_ok=True)
-    stem = "throughput_quick" if args.quick else "throughput"
+    stem = f"{args.name}_quick" if args.quick else args.name
     previous = RESULTS / f"{stem}.json"
     if previous.exists():  # keep the envs this call did not measure (each with its own command)
         result["envs"] = {**json.loads(previous.read_text()).get("envs", {}), **result["envs"]}
