@@ -465,7 +465,7 @@ def test_result_is_serialisable():
 # ------------------------------------------------------------------------------- bad input
 @pytest.mark.parametrize("length", [0, -3])
 def test_length_below_one_is_refused(length):
-    with pytest.raises(ValueError, match="length must be at least 1"):
+    with pytest.raises(ValueError, match="length must be a positive integer"):
         evaluate(SAFE, ENV_ID, "random", length=length, n_episodes=1, progress_bar=False)
 
 
@@ -474,9 +474,9 @@ def test_bad_arguments_are_refused():
         evaluate(SAFE, ENV_ID, "minimax", length=2, progress_bar=False)
     with pytest.raises(TypeError, match="adversary must be"):
         evaluate(SAFE, ENV_ID, 42, length=2, progress_bar=False)
-    with pytest.raises(ValueError, match="n_episodes must be at least 1"):
+    with pytest.raises(ValueError, match="n_episodes must be a positive integer"):
         evaluate(SAFE, ENV_ID, "random", length=2, n_episodes=0, progress_bar=False)
-    with pytest.raises(ValueError, match="batch_size must be at least 1"):
+    with pytest.raises(ValueError, match="batch_size must be a positive integer"):
         evaluate(SAFE, ENV_ID, "random", length=2, batch_size=0, progress_bar=False)
     with pytest.raises(TypeError, match="predict"):
         evaluate(object(), ENV_ID, "random", length=2, progress_bar=False)

@@ -184,7 +184,7 @@ def test_bad_arguments():
         RobustEvalCallback(ENV_ID, eval_freq=10, adversaries=["strong"])
     with pytest.raises(ValueError, match="no adversary named"):
         RobustEvalCallback(ENV_ID, eval_freq=10, adversaries=["random"], adversary_kwargs={"mcts": {}})
-    with pytest.raises(ValueError, match="length must be at least 1"):
+    with pytest.raises(ValueError, match="length must be a positive integer"):
         RobustEvalCallback(ENV_ID, eval_freq=10, length=0)
     callback = RobustEvalCallback(ENV_ID, eval_freq=10)
     assert callback.length == 5  # the paper's task length on Rooms

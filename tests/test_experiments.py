@@ -170,7 +170,7 @@ def test_plan_scales_budgets_and_step_hyperparameters(tmp_path):
     }
     assert rosac["out"] == str(tmp_path / "runs" / "rosac" / "seed0") and rosac["threads"] == 1
     assert plan(spec, tmp_path, methods=["rosac"], seeds=1)[0].config["hyperparameters"] == {}
-    with pytest.raises(ValueError, match="scale must be a positive number"):
+    with pytest.raises(ValueError, match="scale must be a finite number > 0"):
         plan(spec, tmp_path, methods=["rosac"], scale=0)
 
 

@@ -123,7 +123,7 @@ def test_eta_must_be_a_distribution_outside_the_initial_subtasks_final_states():
 
 @pytest.mark.parametrize("gamma", [0.0, 1.0, 1.5, -0.2, float("nan")])
 def test_gamma_must_lie_in_the_open_unit_interval(gamma):
-    with pytest.raises(ValueError, match=r"gamma must lie in \(0, 1\)"):
+    with pytest.raises(ValueError, match=r"gamma must be a number in \(0, 1\)"):
         build(gamma=gamma)
 
 

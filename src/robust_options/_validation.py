@@ -7,67 +7,166 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "ArgumentTypeError",
     "check_saved_model",
     "discount",
     "entropy_coefficient",
     "finite_real",
+    "integer",
+    "layer_sizes",
     "non_negative",
+    "non_negative_int",
+    "positive",
     "positive_int",
     "probability",
+    "real",
+    "seed",
+    "subtask_index",
     "target_entropy",
 ]
 
+# Each rule below is stated once, as "<name> must be <rule>, got <value>". A value of the wrong type
+# raises ArgumentTypeError, one in the wrong range ValueError; both name the argument and the rule.
 
-def positive_int(value: Any, name: str, *, minimum: int = 1, allow_none: bool = False) -> Any:
-    """``value`` as an ``int`` if it is an integer (not a bool) ``>= minimum``, else ``ValueError`` naming ``name``.
 
-    With ``allow_none``, ``None`` passes through unchanged.
+class ArgumentTypeError(TypeError, ValueError):
+    """An argument of the wrong type (a ``str`` where a number belongs, a ``bool`` where an integer does).
+
+    A ``TypeError``; also a ``ValueError``, because several of these checks raised ``ValueError`` for
+    a wrong type before they were shared, and callers (the CLI among them) catch that, as
+    ``numpy.exceptions.AxisError`` is both a ``ValueError`` and an ``IndexError``.
     """
-    if value is None and allow_none:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        rule = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
-        raise ValueError(f"{name} must be {rule}{' or None' if allow_none else ''}, got {value!r}")
+
+
+def _wrong_type(value: Any, name: str, rule: str) -> ArgumentTypeError:
+    return ArgumentTypeError(f"{name} must be {rule}, got {value!r} of type {type(value).__name__}")
+
+
+def _out_of_range(value: Any, name: str, rule: str) -> ValueError:
+    return ValueError(f"{name} must be {rule}, got {value!r}")
+
+
+def _is_integer(value: Any) -> bool:
+    # bool is an int subclass, but True is no count, seed or index.
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def integer(value: Any, name: str, *, rule: str = "an integer") -> int:
+    """``value`` as an ``int`` if it is an integer (Python or numpy, not a bool), else ``ArgumentTypeError``."""
+    if not _is_integer(value):
+        raise _wrong_type(value, name, rule)
     return int(value)
 
 
-def _real(value: Any, name: str, rule: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be {rule}, got {value!r}")
+def positive_int(value: Any, name: str, *, minimum: int = 1, allow_none: bool = False) -> Any:
+    """``value`` as an ``int`` if it is an integer (not a bool) ``>= minimum``; ``None`` too with ``allow_none``.
+
+    ``ArgumentTypeError`` for a non-integer, ``ValueError`` for one below ``minimum``, both naming ``name``.
+    """
+    if value is None and allow_none:
+        return None
+    rule = {0: "a non-negative integer", 1: "a positive integer"}.get(minimum, f"an integer >= {minimum}")
+    rule += " or None" if allow_none else ""
+    number = integer(value, name, rule=rule)
+    if number < minimum:
+        raise _out_of_range(value, name, rule)
+    return number
+
+
+def non_negative_int(value: Any, name: str, *, allow_none: bool = False) -> Any:
+    """``value`` as an ``int`` if it is an integer ``>= 0`` (``None`` too with ``allow_none``); see ``positive_int``."""
+    return positive_int(value, name, minimum=0, allow_none=allow_none)
+
+
+def seed(value: Any, name: str = "seed", *, allow_none: bool = False) -> Any:
+    """A random seed: an integer in ``[0, 2**32)`` (numpy's seed range), or ``None`` with ``allow_none``."""
+    if value is None and allow_none:
+        return None
+    rule = "an integer in [0, 2**32)" + (" or None" if allow_none else "")
+    number = integer(value, name, rule=rule)
+    if not 0 <= number < 2**32:
+        raise _out_of_range(value, name, rule)
+    return number
+
+
+def subtask_index(value: Any, name: str, num_subtasks: int, *, names: bool = False) -> int:
+    """``value`` as an ``int`` if it is an integer subtask index in ``[0, num_subtasks)``.
+
+    ``names`` only words the rule for callers that also take a subtask's name (they look names up first).
+    """
+    rule = f"an integer subtask index in [0, {num_subtasks})"
+    if names:
+        rule = "a subtask name or " + rule
+    index = integer(value, name, rule=rule)
+    if not 0 <= index < num_subtasks:
+        raise ValueError(f"{name} must be {rule}, got {value!r} (out of range)")
+    return index
+
+
+def layer_sizes(value: Any, name: str, *, allow_empty: bool = True) -> list[int]:
+    """``value`` as a list of ``int`` if it is a list or tuple of positive integers (hidden layer widths).
+
+    ``allow_empty=False`` refuses ``[]`` (a network with no hidden layer).
+    """
+    rule = f"a{'' if allow_empty else ' non-empty'} list of positive layer sizes"
+    if not isinstance(value, (list, tuple)):
+        raise _wrong_type(value, name, rule)
+    if (not value and not allow_empty) or not all(_is_integer(size) and size > 0 for size in value):
+        raise _out_of_range(value, name, rule)
+    return [int(size) for size in value]
+
+
+def real(value: Any, name: str, *, rule: str = "a number") -> float:
+    """``value`` as a ``float`` if it is a real number (Python or numpy, not a bool), else ``ArgumentTypeError``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise _wrong_type(value, name, rule)
     return float(value)
 
 
 def finite_real(value: Any, name: str) -> float:
-    """``value`` as a ``float`` if it is a finite real number (not a bool), else ``ValueError`` naming ``name``."""
-    number = _real(value, name, "a finite number")
+    """``value`` as a ``float`` if it is a finite real number (not a bool); the rule is named in the error."""
+    rule = "a finite number"
+    number = real(value, name, rule=rule)
     if not np.isfinite(number):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
+        raise _out_of_range(value, name, rule)
     return number
 
 
 def non_negative(value: Any, name: str) -> float:
-    """``value`` as a ``float`` if it is a finite real ``>= 0``, else ``ValueError`` naming ``name``."""
-    number = _real(value, name, "a finite number >= 0")
+    """``value`` as a ``float`` if it is a finite real ``>= 0``; the rule is named in the error."""
+    rule = "a finite number >= 0"
+    number = real(value, name, rule=rule)
     if not (np.isfinite(number) and number >= 0):
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        raise _out_of_range(value, name, rule)
     return number
 
 
-def probability(value: Any, name: str, *, open_low: bool = False) -> float:
-    """``value`` as a ``float`` in ``[0, 1]`` (``(0, 1]`` with ``open_low``), else ``ValueError`` naming ``name``."""
-    interval = "(0, 1]" if open_low else "[0, 1]"
-    number = _real(value, name, f"a number in {interval}")
-    if not (0.0 < number <= 1.0 if open_low else 0.0 <= number <= 1.0):
-        raise ValueError(f"{name} must be a number in {interval}, got {value!r}")
+def positive(value: Any, name: str) -> float:
+    """``value`` as a ``float`` if it is a finite real ``> 0``; the rule is named in the error."""
+    rule = "a finite number > 0"
+    number = real(value, name, rule=rule)
+    if not (np.isfinite(number) and number > 0):
+        raise _out_of_range(value, name, rule)
+    return number
+
+
+def probability(value: Any, name: str, *, open_low: bool = False, open_high: bool = False) -> float:
+    """``value`` as a ``float`` in ``[0, 1]``, without 0 with ``open_low``, without 1 with ``open_high``.
+
+    The rule (the interval) is named in the error.
+    """
+    rule = f"a number in {'(' if open_low else '['}0, 1{')' if open_high else ']'}"
+    number = real(value, name, rule=rule)
+    above = number > 0.0 if open_low else number >= 0.0
+    below = number < 1.0 if open_high else number <= 1.0
+    if not (above and below):
+        raise _out_of_range(value, name, rule)
     return number
 
 
 def discount(value: Any, name: str = "gamma") -> float:
-    """A discount factor: a ``float`` in the open interval ``(0, 1)``, else ``ValueError`` naming ``name``."""
-    number = _real(value, name, "a number in (0, 1)")
-    if not 0.0 < number < 1.0:
-        raise ValueError(f"{name} must be a number in (0, 1), got {value!r}")
-    return number
+    """A discount factor: a ``float`` in the open interval ``(0, 1)``; the rule is named in the error."""
+    return probability(value, name, open_low=True, open_high=True)
 
 
 _ENT_COEF_RULE = "a finite number >= 0, 'auto' or 'auto_<init>' with a number <init> > 0"
@@ -97,22 +196,23 @@ def entropy_coefficient(value: Any, name: str = "ent_coef", *, allow_sequence: b
         if len(value) == 0:
             raise ValueError(f"{name} must be {rule}, got {value!r}")
         return tuple(non_negative(v, f"{name}[{i}]") for i, v in enumerate(value))
-    try:
-        return non_negative(value, name)
-    except ValueError:
-        raise ValueError(f"{name} must be {rule}, got {value!r}") from None
+    number = real(value, name, rule=rule)
+    if not (np.isfinite(number) and number >= 0):
+        raise _out_of_range(value, name, rule)
+    return number
 
 
 def target_entropy(value: Any, name: str = "target_entropy") -> Any:
-    """``"auto"`` or a finite number (returned as ``float``), else ``ValueError`` naming ``name``."""
+    """``"auto"`` or a finite number (returned as ``float``); the rule is named in the error."""
+    rule = "'auto' or a finite number"
     if isinstance(value, str):
         if value != "auto":
-            raise ValueError(f"{name} must be 'auto' or a finite number, got {value!r}")
+            raise _out_of_range(value, name, rule)
         return value
-    try:
-        return finite_real(value, name)
-    except ValueError:
-        raise ValueError(f"{name} must be 'auto' or a finite number, got {value!r}") from None
+    number = real(value, name, rule=rule)
+    if not np.isfinite(number):
+        raise _out_of_range(value, name, rule)
+    return number
 
 
 def check_saved_model(path: Any, class_name: str) -> None:

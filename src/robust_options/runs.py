@@ -156,7 +156,7 @@ class RunConfig:
 
     def check(self) -> None:
         """``ValueError`` naming the field for values no run can take."""
-        from robust_options._validation import positive_int
+        from robust_options._validation import integer, positive_int
 
         positive_int(self.steps, "steps")
         positive_int(self.eval_episodes, "eval_episodes")
@@ -166,8 +166,7 @@ class RunConfig:
         positive_int(self.threads, "threads", allow_none=True)
         for name in ("eval_freq", "checkpoint_freq"):
             positive_int(getattr(self, name), name, minimum=0, allow_none=True)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
-            raise ValueError(f"seed must be an integer, got {self.seed!r}")
+        integer(self.seed, "seed")
         if not self.eval_adversaries or any(a not in ADVERSARIES for a in self.eval_adversaries):
             raise ValueError(f"eval_adversaries must list some of {ADVERSARIES}, got {self.eval_adversaries!r}")
         if self.verbose not in (0, 1, 2):

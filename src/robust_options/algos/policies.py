@@ -37,6 +37,8 @@ from stable_baselines3.common.preprocessing import get_flattened_obs_dim, prepro
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from robust_options._validation import layer_sizes, positive_int
+
 __all__ = [
     "PRECISIONS",
     "MultiTaskActor",
@@ -315,10 +317,7 @@ def _parse_net_arch(net_arch: list[int] | dict[str, list[int]] | None) -> tuple[
         pi, qf = list(net_arch["pi"]), list(net_arch["qf"])
     else:
         pi = qf = list(net_arch)
-    for name, sizes in (("pi", pi), ("qf", qf)):
-        if not all(isinstance(s, (int, np.integer)) and s > 0 for s in sizes):
-            raise ValueError(f"net_arch[{name!r}] must be a list of positive layer sizes, got {sizes}")
-    return [int(s) for s in pi], [int(s) for s in qf]
+    return layer_sizes(pi, "net_arch['pi']"), layer_sizes(qf, "net_arch['qf']")
 
 
 class MultiTaskPolicy(BasePolicy):
@@ -364,8 +363,7 @@ class MultiTaskPolicy(BasePolicy):
             squash_output=True,
             normalize_images=False,
         )
-        if not isinstance(n_critics, (int, np.integer)) or n_critics < 1:
-            raise ValueError(f"n_critics must be a positive integer, got {n_critics!r}")
+        n_critics = positive_int(n_critics, "n_critics")
         pi, qf = _parse_net_arch(net_arch)
         # What the networks are built with (SB3's SAC policy also replaces None by its default).
         self.net_arch: list[int] | dict[str, list[int]] = pi if pi == qf else {"pi": pi, "qf": qf}

@@ -133,7 +133,7 @@ class EpsilonGreedyAdversary(Adversary):
 
     def __init__(self, values: Any, epsilon: float) -> None:
         self.values = values
-        self.epsilon = _check_epsilon(epsilon)
+        self.epsilon = probability(epsilon, "epsilon")
 
     def choose(self, context: AdversaryContext) -> int:
         """Pick the next subtask; see the class docstring."""
@@ -149,12 +149,6 @@ class EpsilonGreedyAdversary(Adversary):
 
     def __repr__(self) -> str:
         return f"EpsilonGreedyAdversary(epsilon={self.epsilon})"
-
-
-def _check_epsilon(epsilon: float) -> float:
-    if isinstance(epsilon, bool) or not isinstance(epsilon, (int, float, np.floating)) or not 0.0 <= epsilon <= 1.0:
-        raise ValueError(f"adversary_epsilon must be a number in [0, 1], got {epsilon!r}")
-    return float(epsilon)
 
 
 class _FileMarker:
@@ -270,14 +264,13 @@ class ROSAC(OffPolicyAlgorithm):
         gamma = discount(gamma, "gamma")
         tau = probability(tau, "tau", open_low=True)
         target_update_interval = positive_int(target_update_interval, "target_update_interval")
-        if ent_coef is not None:
+        if ent_coef is not None:  # refused before the networks are built; _setup_model reads it
             entropy_coefficient(ent_coef, "ent_coef", allow_sequence=True)
         target_entropy = check_target_entropy(target_entropy, "target_entropy")
         if relabel not in ("auto", True, False):
             raise ValueError(f"relabel must be 'auto', True or False, got {relabel!r}")
-        if not isinstance(adversary_sync_freq, (int, np.integer)) or adversary_sync_freq < 1:
-            raise ValueError(f"adversary_sync_freq must be a positive integer, got {adversary_sync_freq!r}")
-        self.adversary_epsilon = _check_epsilon(adversary_epsilon)
+        adversary_sync_freq = positive_int(adversary_sync_freq, "adversary_sync_freq")
+        self.adversary_epsilon = probability(adversary_epsilon, "adversary_epsilon")
         self.relabel = relabel
         self.adversary_sync_freq = int(adversary_sync_freq)
         if precision not in ("auto", "fp32", "bf16"):
@@ -325,8 +318,7 @@ class ROSAC(OffPolicyAlgorithm):
         self.target_update_interval = target_update_interval
         self.log_ent_coef: th.Tensor | None = None
         self.ent_coef_optimizer: th.optim.Adam | None = None
-        if not isinstance(self.batch_size, (int, np.integer)) or self.batch_size < 1:
-            raise ValueError(f"batch_size must be a positive integer (rows per subtask), got {self.batch_size!r}")
+        positive_int(self.batch_size, "batch_size")  # rows per subtask
         self._exploration_adversary: EpsilonGreedyAdversary | None = None
         self._adversary_is_snapshot = False
         self._last_adversary_sync = 0

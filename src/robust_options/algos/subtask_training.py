@@ -46,6 +46,7 @@ from stable_baselines3.common.utils import ConstantSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 
+from robust_options._validation import subtask_index
 from robust_options.algos.policies import MultiTaskPolicy, StackedLinear
 from robust_options.envs.core import get_multitask_env
 from robust_options.envs.wrappers import SubtaskMDP
@@ -166,11 +167,7 @@ def _critic_layers(policy: MultiTaskPolicy, name: str) -> list[StackedLinear]:
 
 
 def _check_subtask(policy: MultiTaskPolicy, subtask: int) -> int:
-    if isinstance(subtask, bool) or not isinstance(subtask, (int, np.integer)):
-        raise TypeError(f"subtask must be an integer index, got {type(subtask).__name__}")
-    if not 0 <= subtask < policy.num_subtasks:
-        raise ValueError(f"subtask {subtask} is out of range [0, {policy.num_subtasks})")
-    return int(subtask)
+    return subtask_index(subtask, "subtask", policy.num_subtasks)
 
 
 def multitask_weights(policy: MultiTaskPolicy, subtask: int) -> SubtaskWeights:

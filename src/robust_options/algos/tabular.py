@@ -39,7 +39,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from robust_options._validation import positive_int
+from robust_options._validation import positive, positive_int, probability
 from robust_options.envs.finite import FiniteMultiTaskMDP
 
 __all__ = [
@@ -227,14 +227,6 @@ def bellman_operator(mdp: FiniteMultiTaskMDP, values: Any) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
-def _check_tolerance(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
-    if not (np.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a positive finite number, got {value}")
-    return float(value)
-
-
 def _initial_iterate(model: _Model, initial_values: Any) -> np.ndarray:
     if initial_values is None:
         return np.zeros((model.S, model.K))
@@ -262,7 +254,7 @@ def value_iteration(
     """
     start = time.perf_counter()
     model = _Model(mdp)
-    tol = _check_tolerance(tol, "tol")
+    tol = positive(tol, "tol")
     max_iterations = positive_int(max_iterations, "max_iterations")
     values = _initial_iterate(model, initial_values)
     residuals = []
@@ -478,7 +470,7 @@ def async_value_iteration(
     """
     start_time = time.perf_counter()
     model = _Model(mdp)
-    tol = _check_tolerance(tol, "tol")
+    tol = positive(tol, "tol")
     max_iterations = positive_int(max_iterations, "max_iterations")
     inner_steps = positive_int(inner_steps, "inner_steps", allow_none=True)
     max_policy_rounds = positive_int(max_policy_rounds, "max_policy_rounds")
@@ -644,7 +636,7 @@ def evaluate_options(
     model = _Model(mdp)
     if method not in ("auto", "policy_iteration", "value_iteration"):
         raise ValueError(f"method must be 'auto', 'policy_iteration' or 'value_iteration', got {method!r}")
-    tol = _check_tolerance(tol, "tol")
+    tol = positive(tol, "tol")
     max_iterations = positive_int(max_iterations, "max_iterations")
     probabilities, actions = _policy_probabilities(policy, model)
     if method == "auto":
@@ -863,17 +855,10 @@ def robust_q_learning(
     start_time = time.perf_counter()
     model = _Model(mdp)
     n_steps = positive_int(n_steps, "n_steps")
-    for value, name, low, high in (
-        (learning_rate, "learning_rate", 0.0, 1.0),
-        (learning_rate_exponent, "learning_rate_exponent", 0.0, 1.0),
-        (epsilon, "epsilon", 0.0, 1.0),
-        (adversary_epsilon, "adversary_epsilon", 0.0, 1.0),
-    ):
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-            raise TypeError(f"{name} must be a number, got {type(value).__name__}")
-        if not low <= value <= high or (name == "learning_rate" and value == 0):
-            interval = "(0, 1]" if name == "learning_rate" else "[0, 1]"
-            raise ValueError(f"{name} must lie in {interval}, got {value}")
+    probability(learning_rate, "learning_rate", open_low=True)
+    probability(learning_rate_exponent, "learning_rate_exponent")
+    probability(epsilon, "epsilon")
+    probability(adversary_epsilon, "adversary_epsilon")
     episode_length = positive_int(episode_length, "episode_length", allow_none=True)
     if starts == "uniform":
         subtasks, states = np.nonzero(mdp.nonfinal)

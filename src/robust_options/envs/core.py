@@ -42,7 +42,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import logger, spaces
 
-from robust_options._validation import positive_int
+from robust_options._validation import discount, finite_real, integer, positive_int, subtask_index
 from robust_options.envs.rendering import HumanWindow
 
 StateT = TypeVar("StateT")
@@ -194,12 +194,7 @@ def parse_subtask(subtask: int | str | np.integer, subtasks: Sequence[str], name
         if subtask not in subtasks:
             raise ValueError(f"{name}: unknown subtask {subtask!r}; the subtasks are {tuple(subtasks)}")
         return list(subtasks).index(subtask)
-    if isinstance(subtask, bool) or not isinstance(subtask, (int, np.integer)):
-        raise TypeError(f"{name} must be a subtask name or an integer index, got {type(subtask).__name__}")
-    index = int(subtask)
-    if not 0 <= index < len(subtasks):
-        raise ValueError(f"{name}: subtask index {index} is out of range [0, {len(subtasks)})")
-    return index
+    return subtask_index(subtask, name, len(subtasks), names=True)
 
 
 def parse_task(
@@ -308,12 +303,8 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
                 )
         self.successors: np.ndarray = allowed.copy()
         self.successors.setflags(write=False)
-        if not 0.0 < gamma < 1.0:
-            raise ValueError(f"gamma must lie in (0, 1), got {gamma}")
-        self.gamma = float(gamma)
-        if not np.isfinite(completion_bonus):
-            raise ValueError(f"completion_bonus must be finite, got {completion_bonus}")
-        self.completion_bonus = float(completion_bonus)
+        self.gamma = discount(gamma, "gamma")
+        self.completion_bonus = finite_real(completion_bonus, "completion_bonus")
         self.subtask_time_limit = positive_int(subtask_time_limit, "subtask_time_limit", allow_none=True)
         self.max_episode_steps = positive_int(max_episode_steps, "max_episode_steps", allow_none=True)
         self.initial_subtask: int | None = (
@@ -470,9 +461,7 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
             task = parse_task(options["task"], self.subtasks, self.successors)
         max_subtasks = options.get("max_subtasks")
         if max_subtasks is not None:
-            if isinstance(max_subtasks, bool) or not isinstance(max_subtasks, (int, np.integer)) or max_subtasks < 1:
-                raise ValueError(f"options['max_subtasks'] must be a positive integer, got {max_subtasks!r}")
-            max_subtasks = int(max_subtasks)
+            max_subtasks = positive_int(max_subtasks, "options['max_subtasks']")
             if task is not None and max_subtasks != len(task):
                 raise ValueError(f"options: max_subtasks={max_subtasks} contradicts a task of length {len(task)}")
 
@@ -626,9 +615,7 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
 
     # ---------------------------------------------------------------- helpers
     def _validate_choice(self, choice: Any, completed: int) -> int:
-        if isinstance(choice, bool) or not isinstance(choice, (int, np.integer)):
-            raise TypeError(f"the adversary must return an integer subtask index, got {choice!r}")
-        choice = int(choice)
+        choice = integer(choice, "the adversary's choice", rule="an integer subtask index")
         allowed = self.successors[completed]
         if not (0 <= choice < self.num_subtasks and allowed[choice]):
             raise ValueError(

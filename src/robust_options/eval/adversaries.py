@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from robust_options._validation import positive_int
+from robust_options._validation import non_negative, positive_int
 from robust_options.envs.core import Adversary, AdversaryContext, RandomAdversary
 from robust_options.eval.rollouts import EnvPool, EpisodeOutcome, EpisodeRequest, run_episodes
 
@@ -53,11 +53,7 @@ DEFAULT_MAX_TASKS = 10_000
 
 
 def _check_length(length: Any) -> int:
-    if isinstance(length, bool) or not isinstance(length, (int, np.integer)):
-        raise TypeError(f"length must be an integer number of subtasks, got {type(length).__name__}")
-    if length < 1:
-        raise ValueError(f"length must be at least 1 subtask, got {length}")
-    return int(length)
+    return int(positive_int(length, "length"))  # subtasks per task
 
 
 def first_subtasks(num_subtasks: int, initial_subtask: int | None) -> np.ndarray:
@@ -101,8 +97,7 @@ class ExhaustiveAdversary:
     max_tasks: int = DEFAULT_MAX_TASKS
 
     def __post_init__(self) -> None:
-        if isinstance(self.max_tasks, bool) or not isinstance(self.max_tasks, (int, np.integer)) or self.max_tasks < 1:
-            raise ValueError(f"max_tasks must be a positive integer, got {self.max_tasks!r}")
+        positive_int(self.max_tasks, "max_tasks")
 
     def tasks(self, successors: np.ndarray, length: int, initial_subtask: int | None = None) -> list[tuple[int, ...]]:
         """The tasks to run; ``ValueError`` if there are more than ``max_tasks``."""
@@ -272,8 +267,7 @@ class MCTSAdversary(Adversary):
     def __post_init__(self) -> None:
         for name in ("n_simulations", "n_parallel"):
             positive_int(getattr(self, name), name)
-        if not (isinstance(self.c, (int, float)) and math.isfinite(self.c) and self.c >= 0):
-            raise ValueError(f"c must be a finite number >= 0, got {self.c!r}")
+        non_negative(self.c, "c")
 
     def search(
         self,

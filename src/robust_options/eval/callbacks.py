@@ -29,6 +29,7 @@ import gymnasium as gym
 from stable_baselines3.common.callbacks import BaseCallback
 
 from robust_options._io import atomic_write
+from robust_options._validation import positive_int
 from robust_options.envs.core import Adversary
 from robust_options.eval.adversaries import ExhaustiveAdversary, MCTSAdversary
 from robust_options.eval.evaluate import EvaluationResult, default_task_length, evaluate
@@ -89,10 +90,8 @@ class RobustEvalCallback(BaseCallback):
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose=verbose)
-        if isinstance(eval_freq, bool) or not isinstance(eval_freq, int) or eval_freq < 1:
-            raise ValueError(f"eval_freq must be a positive integer number of env steps, got {eval_freq!r}")
-        if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
-            raise ValueError(f"n_episodes must be a positive integer, got {n_episodes!r}")
+        positive_int(eval_freq, "eval_freq")  # env steps
+        positive_int(n_episodes, "n_episodes")
         self.eval_freq = eval_freq
         self.n_episodes = n_episodes
         self.seed = int(seed)
@@ -108,8 +107,7 @@ class RobustEvalCallback(BaseCallback):
         self.pool = EnvPool.from_env(eval_env, env_kwargs=env_kwargs)
         if length is None:
             length = default_task_length(self.pool.env_id)
-        if isinstance(length, bool) or not isinstance(length, int) or length < 1:
-            raise ValueError(f"length must be at least 1 subtask, got {length!r}")
+        positive_int(length, "length")
         self.length = length
         self.rows: list[dict[str, Any]] = []
         self.results: list[tuple[int, dict[str, EvaluationResult]]] = []

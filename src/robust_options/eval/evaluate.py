@@ -42,6 +42,7 @@ from gymnasium import spaces
 from tqdm import TqdmExperimentalWarning
 from tqdm.rich import tqdm
 
+from robust_options._validation import non_negative_int, positive_int
 from robust_options.envs.core import Adversary, FixedTaskAdversary, get_multitask_env
 from robust_options.envs.registry import EnvTable, get_env_info
 from robust_options.eval.adversaries import (
@@ -214,14 +215,6 @@ class _Tally:
         return self.completed / self.episodes
 
 
-def _check_count(value: Any, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
-    if value < 1:
-        raise ValueError(f"{name} must be at least 1, got {value}")
-    return int(value)
-
-
 def _resolve_adversary(adversary: Any, adversary_kwargs: Mapping[str, Any] | None) -> tuple[str, Any]:
     if isinstance(adversary, str):
         key = adversary.lower()
@@ -325,15 +318,10 @@ def evaluate(
     started = time.perf_counter()
     check_policy(policy)
     length = _check_length(length)
-    n_episodes = _check_count(n_episodes, "n_episodes")
-    batch_size = _check_count(batch_size, "batch_size")
-    if torch_threads is not None:
-        torch_threads = _check_count(torch_threads, "torch_threads")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"seed must be an integer, got {type(seed).__name__}")
-    if seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed}")
-    seed = int(seed)
+    n_episodes = positive_int(n_episodes, "n_episodes")
+    batch_size = positive_int(batch_size, "batch_size")
+    torch_threads = positive_int(torch_threads, "torch_threads", allow_none=True)
+    seed = non_negative_int(seed, "seed")
     name, adversary = _resolve_adversary(adversary, adversary_kwargs)
     owns_pool = not isinstance(env, EnvPool)
     if wrapper is not None and not owns_pool:

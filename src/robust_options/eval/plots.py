@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from robust_options._validation import positive_int
+
 __all__ = [
     "PAPER_PANELS",
     "Curve",
@@ -175,10 +177,7 @@ def learning_curve_figure(
 
     if not panels:
         raise ValueError("panels must name at least one panel")
-    if task_length is not None and (
-        isinstance(task_length, bool) or not isinstance(task_length, int) or task_length < 1
-    ):
-        raise ValueError(f"task_length must be a positive integer or None, got {task_length!r}")
+    positive_int(task_length, "task_length", allow_none=True)
     runs = _check_runs(runs)
     tables = {label: [_as_table(run) for run in method_runs] for label, method_runs in runs.items()}
     if task_length is None:

@@ -28,6 +28,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from robust_options._validation import positive, positive_int
 from robust_options.envs.core import (
     Adversary,
     AdversaryContext,
@@ -122,8 +123,7 @@ def record_rollout(
     if task is None:
         if length is None:
             raise ValueError("length is required without a task")
-        if isinstance(length, bool) or not isinstance(length, (int, np.integer)) or length < 1:
-            raise ValueError(f"length must be a positive integer, got {length!r}")
+        positive_int(length, "length")
     chooser: Adversary = RandomAdversary() if adversary is None else adversary
     if task is None and not callable(getattr(chooser, "choose", None)):
         raise TypeError(f"adversary must have a choose(context) method, got {type(adversary).__name__}")
@@ -222,8 +222,7 @@ def write_video(frames: Sequence[np.ndarray], out: str | Path, *, fps: float = 1
     out = _check_out(out, VIDEO_FORMATS, overwrite)
     if len(frames) == 0:
         raise ValueError("frames must hold at least one frame")
-    if not fps > 0:
-        raise ValueError(f"fps must be positive, got {fps}")
+    positive(fps, "fps")
     stack = np.stack([np.asarray(frame, dtype=np.uint8) for frame in frames])
     if stack.ndim != 4 or stack.shape[-1] != 3:
         raise ValueError(f"frames must be (H, W, 3) images, got shape {stack.shape[1:]}")

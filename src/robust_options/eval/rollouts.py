@@ -30,6 +30,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
+from robust_options._validation import positive_int
 from robust_options.algos.policies import MultiTaskPolicy, standard_normal
 from robust_options.envs.core import Adversary, ExternalAdversary, MultiTaskEnv, get_multitask_env
 
@@ -282,8 +283,7 @@ def run_episodes(
     (a tqdm bar or ``None``) advances by one per finished episode. With ``deterministic=False``
     each episode samples from its own noise stream (see the module docstring).
     """
-    if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
-        raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
+    positive_int(batch_size, "batch_size")
     iterator: Iterator[EpisodeRequest] = iter(requests)
     envs = pool.ensure(int(batch_size))
     multitasks = [get_multitask_env(env) for env in envs]

@@ -34,6 +34,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from robust_options._validation import positive, positive_int
 from robust_options.experiments.spec import SETTINGS, ExperimentSpec, MethodSpec
 
 __all__ = [
@@ -166,10 +167,8 @@ def plan(
     """
     if settings not in SETTINGS:
         raise ValueError(f"settings must be one of {SETTINGS}, got {settings!r}")
-    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0 < scale < float("inf"):
-        raise ValueError(f"scale must be a positive number, got {scale!r}")
-    if seeds is not None and (isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1):
-        raise ValueError(f"seeds must be a positive integer, got {seeds!r}")
+    positive(scale, "scale")
+    positive_int(seeds, "seeds", allow_none=True)
     chosen = spec.check_methods(methods, settings=settings)
     out = Path(out)
     evaluation = spec.evaluation
@@ -377,8 +376,7 @@ def run_sweep(
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    positive_int(workers, "workers", allow_none=True)
     if ray_address is not None and backend != "ray":
         raise ValueError("ray_address is only for backend='ray'")
     say = echo or (lambda line: None)

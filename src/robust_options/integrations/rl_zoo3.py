@@ -44,6 +44,8 @@ from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
 
+from robust_options._validation import positive_int
+
 __all__ = [
     "ZOO_ALGORITHMS",
     "RobustObjective",
@@ -88,10 +90,7 @@ class RobustObjective:
     def __post_init__(self) -> None:
         if self.adversary not in ("mcts", "exhaustive"):
             raise ValueError(f"adversary must be 'mcts' or 'exhaustive', got {self.adversary!r}")
-        if self.length is not None and (isinstance(self.length, bool) or not isinstance(self.length, int)):
-            raise TypeError(f"length must be an integer or None, got {type(self.length).__name__}")
-        if self.length is not None and self.length < 1:
-            raise ValueError(f"length must be at least 1 subtask, got {self.length}")
+        positive_int(self.length, "length", allow_none=True)
 
 
 OBJECTIVE = RobustObjective()

@@ -21,8 +21,9 @@ from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_f
 from stable_baselines3.common.utils import configure_logger, set_random_seed
 
 from robust_options._validation import positive_int
+from robust_options._validation import seed as seed_check
 
-__all__ = ["GameAlgorithm", "check_number", "check_seed"]
+__all__ = ["GameAlgorithm", "check_seed"]
 
 SelfGameAlgorithm = TypeVar("SelfGameAlgorithm", bound="GameAlgorithm")
 
@@ -31,35 +32,7 @@ def check_seed(seed: Any) -> int:
     """``seed`` as an int in ``[0, 2**32)``; ``None`` draws one at random (then fixed and saved)."""
     if seed is None:
         return int(np.random.SeedSequence().generate_state(1)[0])
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**32:
-        raise ValueError(f"seed must be an integer in [0, 2**32) or None, got {seed!r}")
-    return int(seed)
-
-
-def check_number(
-    value: Any,
-    name: str,
-    *,
-    low: float | None = None,
-    high: float | None = None,
-    low_open: bool = False,
-    high_open: bool = False,
-) -> float:
-    """``value`` as a float within the given bounds, else ``ValueError`` naming ``name`` and the rule."""
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, float, np.integer, np.floating))
-        or not np.isfinite(value)
-    ):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    value = float(value)
-    too_low = low is not None and (value <= low if low_open else value < low)
-    too_high = high is not None and (value >= high if high_open else value > high)
-    if too_low or too_high:
-        left = "(" if low_open else "["
-        right = ")" if high_open else "]"
-        raise ValueError(f"{name} must lie in {left}{low}, {high}{right}, got {value!r}")
-    return value
+    return int(seed_check(seed, "seed", allow_none=True))
 
 
 class _OneEnv:

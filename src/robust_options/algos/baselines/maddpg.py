@@ -43,8 +43,8 @@ from gymnasium import spaces
 from pettingzoo.utils.env import ParallelEnv
 from torch import nn
 
-from robust_options._validation import positive_int
-from robust_options.algos.baselines.base import GameAlgorithm, check_number
+from robust_options._validation import layer_sizes, non_negative, positive, positive_int, probability
+from robust_options.algos.baselines.base import GameAlgorithm
 from robust_options.envs.core import Adversary, AdversaryContext, MultiTaskEnv, get_multitask_env
 
 __all__ = [
@@ -422,21 +422,16 @@ class MADDPG(GameAlgorithm):
             max_grad_norm=max_grad_norm,
         )
         settings = {k: (defaults.get(k, MPE_HYPERPARAMETERS[k]) if v is None else v) for k, v in given.items()}
-        self.learning_rate = check_number(settings["learning_rate"], "learning_rate", low=0.0, low_open=True)
+        self.learning_rate = positive(settings["learning_rate"], "learning_rate")
         self.batch_size = positive_int(settings["batch_size"], "batch_size")
-        self.gamma = check_number(settings["gamma"], "gamma", low=0.0, high=1.0, high_open=True)
-        self.tau = check_number(settings["tau"], "tau", low=0.0, high=1.0, low_open=True)
-        arch = settings["net_arch"]
-        if not isinstance(arch, (list, tuple)) or not all(
-            isinstance(s, (int, np.integer)) and not isinstance(s, bool) and s > 0 for s in arch
-        ):
-            raise ValueError(f"net_arch must be a list of positive layer sizes, got {arch!r}")
-        self.net_arch = [int(s) for s in arch]
-        self.policy_regularization = check_number(settings["policy_regularization"], "policy_regularization", low=0.0)
-        self.q_regularization = check_number(settings["q_regularization"], "q_regularization", low=0.0)
+        self.gamma = probability(settings["gamma"], "gamma", open_high=True)
+        self.tau = probability(settings["tau"], "tau", open_low=True)
+        self.net_arch = layer_sizes(settings["net_arch"], "net_arch")
+        self.policy_regularization = non_negative(settings["policy_regularization"], "policy_regularization")
+        self.q_regularization = non_negative(settings["q_regularization"], "q_regularization")
         self.learning_starts = positive_int(settings["learning_starts"], "learning_starts", minimum=0)
         self.train_freq = positive_int(settings["train_freq"], "train_freq")
-        self.max_grad_norm = check_number(settings["max_grad_norm"], "max_grad_norm", low=0.0, low_open=True)
+        self.max_grad_norm = positive(settings["max_grad_norm"], "max_grad_norm")
         self.gradient_steps = positive_int(gradient_steps, "gradient_steps")
         self.buffer_size = positive_int(buffer_size, "buffer_size")
         if subtask_time_limit == "env" and "subtask_time_limit" in defaults and isinstance(env, (str, gym.Env)):

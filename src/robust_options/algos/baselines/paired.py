@@ -38,8 +38,8 @@ import torch as th
 from gymnasium import spaces
 from torch import nn
 
-from robust_options._validation import positive_int
-from robust_options.algos.baselines.base import GameAlgorithm, check_number
+from robust_options._validation import discount, layer_sizes, non_negative, positive, positive_int, probability
+from robust_options.algos.baselines.base import GameAlgorithm
 from robust_options.algos.policies import LOG_STD_MAX, LOG_STD_MIN, StackedLinear, StackedMLP
 from robust_options.envs.core import get_multitask_env, parse_task
 
@@ -420,21 +420,14 @@ class PAIRED(GameAlgorithm):
         for key in ("task_length", "n_steps", "batch_size", "n_epochs", "adversary_batch_size", "adversary_updates"):
             s[key] = positive_int(s[key], key)
         for key in ("learning_rate", "adversary_learning_rate", "max_grad_norm", "clip_range"):
-            s[key] = check_number(s[key], key, low=0.0, low_open=True)
+            s[key] = positive(s[key], key)
         for key in ("vf_coef", "ent_coef", "policy_coef", "shaping_bonus", "timeout_penalty"):
-            s[key] = check_number(s[key], key, low=0.0)
-        s["gamma"] = check_number(s["gamma"], "gamma", low=0.0, high=1.0, low_open=True, high_open=True)
-        s["gae_lambda"] = check_number(s["gae_lambda"], "gae_lambda", low=0.0, high=1.0)
+            s[key] = non_negative(s[key], key)
+        s["gamma"] = discount(s["gamma"], "gamma")
+        s["gae_lambda"] = probability(s["gae_lambda"], "gae_lambda")
         if not isinstance(s["normalize_advantage"], (bool, np.bool_)):
             raise ValueError(f"normalize_advantage must be a bool, got {s['normalize_advantage']!r}")
-        arch = s["net_arch"]
-        if (
-            not isinstance(arch, (list, tuple))
-            or not arch
-            or not all(isinstance(w, (int, np.integer)) and not isinstance(w, bool) and w > 0 for w in arch)
-        ):
-            raise ValueError(f"net_arch must be a non-empty list of positive layer sizes, got {arch!r}")
-        s["net_arch"] = [int(w) for w in arch]
+        s["net_arch"] = layer_sizes(s["net_arch"], "net_arch", allow_empty=False)
         self.settings = s
         self.fixed_task = None if fixed_task is None else parse_task(fixed_task, subtasks, successors)
         if self.fixed_task is not None and len(self.fixed_task) != s["task_length"]:

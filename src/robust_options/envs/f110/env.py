@@ -60,6 +60,7 @@ import numba
 import numpy as np
 from gymnasium import spaces
 
+from robust_options._validation import non_negative, non_negative_int, positive_int
 from robust_options.envs.core import Adversary, MultiTaskEnv, parse_subtask
 from robust_options.envs.f110.dynamics import (
     CONSTANT_THROTTLE,
@@ -187,16 +188,11 @@ class F110Env(MultiTaskEnv[np.ndarray]):
         render_beams: int = 60,
     ) -> None:
         angles = beam_angles(num_beams)
-        if isinstance(range_noise, bool) or not isinstance(range_noise, (int, float, np.floating, np.integer)):
-            raise TypeError(f"range_noise must be a number, got {type(range_noise).__name__}")
-        if not (np.isfinite(range_noise) and range_noise >= 0.0):
-            raise ValueError(f"range_noise must be a finite standard deviation >= 0, got {range_noise}")
+        range_noise = non_negative(range_noise, "range_noise")  # a standard deviation, in metres
         if action not in ACTIONS:
             raise ValueError(f"action must be one of {ACTIONS}, got {action!r}")
-        if isinstance(render_size, bool) or not isinstance(render_size, (int, np.integer)) or render_size < 64:
-            raise ValueError(f"render_size must be an integer of at least 64 pixels, got {render_size!r}")
-        if isinstance(render_beams, bool) or not isinstance(render_beams, (int, np.integer)) or render_beams < 0:
-            raise ValueError(f"render_beams must be a non-negative integer, got {render_beams!r}")
+        render_size = positive_int(render_size, "render_size", minimum=64)  # pixels
+        render_beams = non_negative_int(render_beams, "render_beams")
         super().__init__(
             observation_space=spaces.Box(0.0, LIDAR_RANGE, shape=(len(angles),), dtype=np.float32),
             action_space=spaces.Box(-1.0, 1.0, shape=(1 if action == "steering" else 2,), dtype=np.float32),

@@ -17,6 +17,8 @@ import math
 import numba
 import numpy as np
 
+from robust_options._validation import positive_int
+
 __all__ = ["FIELD_OF_VIEW", "LIDAR_RANGE", "NUM_BEAMS", "beam_angles", "scan", "scan_into"]
 
 LIDAR_RANGE = 5.0
@@ -27,10 +29,7 @@ NUM_BEAMS = 1081
 
 def beam_angles(num_beams: int = NUM_BEAMS) -> np.ndarray:
     """Beam angles relative to the heading (radians), ascending from the car's right to its left."""
-    if isinstance(num_beams, bool) or not isinstance(num_beams, (int, np.integer)):
-        raise TypeError(f"num_beams must be an integer, got {type(num_beams).__name__}")
-    if num_beams < 1:
-        raise ValueError(f"num_beams must be at least 1, got {num_beams}")
+    num_beams = positive_int(num_beams, "num_beams")
     if num_beams == 1:
         return np.zeros(1)
     return np.linspace(-FIELD_OF_VIEW, FIELD_OF_VIEW, int(num_beams))

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from robust_options._validation import finite_real, positive_int, probability
 from robust_options.envs.finite.mdp import FiniteMultiTaskMDP
 
 __all__ = ["GRID_OBSTACLE", "GRID_ROOMS_SUBTASKS", "GridRooms", "build_grid_rooms"]
@@ -109,12 +110,9 @@ def build_grid_rooms(
         initial_subtask: ``sigma_0`` of the MDP (its ``objective``).
         successors: optional ``(3, 3)`` boolean constraints on which subtask may follow which.
     """
-    if isinstance(scale, bool) or not isinstance(scale, (int, np.integer)) or scale < 1:
-        raise ValueError(f"scale must be a positive integer, got {scale!r}")
-    if not (isinstance(slip, (int, float, np.floating)) and 0.0 <= slip < 1.0):
-        raise ValueError(f"slip must lie in [0, 1), got {slip!r}")
-    if not np.isfinite(exit_bonus):
-        raise ValueError(f"exit_bonus must be finite, got {exit_bonus}")
+    scale = positive_int(scale, "scale")
+    slip = probability(slip, "slip", open_high=True)
+    exit_bonus = finite_real(exit_bonus, "exit_bonus")
     size = 1.0 / scale
     lattice = np.arange(int(2 * _HALF_CELL * scale))
     coordinates = -_HALF_CELL + (lattice + 0.5) * size

@@ -24,6 +24,7 @@ from typing import Any, TypeAlias, cast
 import numpy as np
 import scipy.sparse as sp
 
+from robust_options._validation import discount
 from robust_options.envs.core import parse_subtask
 
 __all__ = ["FiniteMultiTaskMDP", "Matrix"]
@@ -219,11 +220,7 @@ class FiniteMultiTaskMDP:
                 raise ValueError(f"subtask_names must be distinct, got {names}")
         self.subtask_names: tuple[str, ...] = names
 
-        if isinstance(gamma, bool) or not isinstance(gamma, (int, float, np.floating, np.integer)):
-            raise TypeError(f"gamma must be a number, got {type(gamma).__name__}")
-        if not 0.0 < float(gamma) < 1.0:
-            raise ValueError(f"gamma must lie in (0, 1), got {gamma}")
-        self.gamma = float(gamma)
+        self.gamma = discount(gamma, "gamma")
         # Values are bounded by max |R| / (1 - gamma); the solvers add and subtract a few of them.
         bound = float(np.abs(reward_array).max(initial=0.0)) / (1.0 - self.gamma)
         if not bound <= _VALUE_LIMIT:
