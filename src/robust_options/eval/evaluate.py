@@ -31,7 +31,7 @@ import math
 import sys
 import time
 import warnings
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -342,57 +342,40 @@ def evaluate(
         # Refuse a too-large task space before any episode is run.
         tasks = adversary.tasks(multitask.successors, length, multitask.initial_subtask)
     search_sequence, eval_sequence = np.random.SeedSequence(seed).spawn(2)
+    job = _EvalJob(
+        policy=policy,
+        pool=pool,
+        name=name,
+        subtasks=tuple(multitask.subtasks),
+        length=length,
+        n_episodes=n_episodes,
+        deterministic=bool(deterministic),
+        batch_size=batch_size,
+        progress_bar=progress_bar,
+        search_sequence=search_sequence,
+        eval_sequence=eval_sequence,
+    )
     try:
         with _torch_settings(seed, not deterministic, torch_threads):
             if isinstance(adversary, ExhaustiveAdversary):
-                result = _exhaustive(
-                    policy,
-                    pool,
-                    tasks,
-                    name,
-                    length,
-                    n_episodes,
-                    eval_sequence,
-                    deterministic,
-                    batch_size,
-                    progress_bar,
-                )
+                tally, fields = _exhaustive(job, tasks)
             elif isinstance(adversary, MCTSAdversary):
-                result = _mcts(
-                    policy,
-                    pool,
-                    adversary,
-                    name,
-                    length,
-                    n_episodes,
-                    search_sequence,
-                    eval_sequence,
-                    deterministic,
-                    batch_size,
-                    progress_bar,
-                )
+                tally, fields = _mcts(job, adversary)
             else:
-                result = _per_step(
-                    policy,
-                    pool,
-                    adversary,
-                    name,
-                    length,
-                    n_episodes,
-                    eval_sequence,
-                    deterministic,
-                    batch_size,
-                    progress_bar,
-                )
+                tally, fields = _per_step(job, adversary)
     finally:
         if owns_pool:
             pool.close()
-    result.env_id = pool.env_id
-    result.env_kwargs = pool.describe()["env_kwargs"]
-    result.seed = seed
-    result.deterministic = bool(deterministic)
-    result.wall_time_s = time.perf_counter() - started
-    return result
+    return _result_from(
+        tally,
+        job,
+        **fields,
+        env_id=pool.env_id,
+        env_kwargs=pool.describe()["env_kwargs"],
+        seed=seed,
+        deterministic=job.deterministic,
+        wall_time_s=time.perf_counter() - started,
+    )
 
 
 def _wrap(wrapper: Callable[[gym.Env], gym.Env], env: gym.Env) -> gym.Env:
@@ -494,27 +477,67 @@ def _episode_seeds(sequence: np.random.SeedSequence, n: int) -> np.ndarray:
     return np.random.default_rng(sequence).integers(0, 2**31 - 1, size=n)
 
 
-def _result_from(tally: _Tally, name: str, length: int, subtasks: Sequence[str], **extra: Any) -> EvaluationResult:
+@dataclass(frozen=True)
+class _EvalJob:
+    """What every evaluation path reads: the checked arguments of one :func:`evaluate` call."""
+
+    policy: Any
+    pool: EnvPool
+    name: str  # the adversary's name in the result
+    subtasks: tuple[str, ...]  # read before the pool closes, for the result's failures_by_subtask
+    length: int
+    n_episodes: int
+    deterministic: bool
+    batch_size: int
+    progress_bar: bool
+    search_sequence: np.random.SeedSequence  # MCTS's search
+    eval_sequence: np.random.SeedSequence  # the evaluated episodes' start states
+
+    def run(
+        self,
+        requests: Iterable[EpisodeRequest],
+        total: int,
+        desc: str,
+        on_outcome: Callable[[EpisodeRequest, EpisodeOutcome], Any],
+    ) -> int:
+        """Run ``total`` episodes of ``requests`` under a progress bar; the env steps taken."""
+        with _progress(self.progress_bar, total, desc) as bar:
+            return run_episodes(
+                self.policy,
+                self.pool,
+                requests,
+                batch_size=min(self.batch_size, total),
+                deterministic=self.deterministic,
+                on_outcome=on_outcome,
+                progress=bar,
+            )
+
+
+# What a path hands back: the tally of the headline figures and the result fields only it knows.
+_PathOutcome = tuple[_Tally, dict[str, Any]]
+
+
+def _result_from(tally: _Tally, job: _EvalJob, **fields: Any) -> EvaluationResult:
     return EvaluationResult(
-        adversary=name,
-        length=length,
+        adversary=job.name,
+        length=job.length,
         n_episodes=tally.episodes,
         successes=tally.successes,
         success_rate=tally.success_rate,
         success_interval=wilson_interval(tally.successes, tally.episodes),
         mean_subtasks_completed=tally.mean_completed,
-        failures_by_subtask={s: int(c) for s, c in zip(subtasks, tally.by_subtask)},
+        failures_by_subtask={s: int(c) for s, c in zip(job.subtasks, tally.by_subtask)},
         failures_by_position=[int(c) for c in tally.by_position],
         failures_by_kind={"crash": tally.crashes, "timeout": tally.timeouts},
-        **extra,
+        **fields,
     )
 
 
-def _per_step(policy, pool, adversary, name, length, n_episodes, sequence, deterministic, batch_size, progress_bar):
+def _per_step(job: _EvalJob, adversary: Any) -> _PathOutcome:
     """Random or any per-step adversary: ``max_subtasks`` episodes with the adversary installed."""
-    multitask = pool.multitask
-    tally = _Tally(multitask.num_subtasks, length)
-    seeds = _episode_seeds(sequence, n_episodes)
+    length, n_episodes = job.length, job.n_episodes
+    tally = _Tally(job.pool.multitask.num_subtasks, length)
+    seeds = _episode_seeds(job.eval_sequence, n_episodes)
     installed = None if isinstance(adversary, RandomAdversary) else adversary
     if isinstance(adversary, FixedTaskAdversary):
         if len(adversary.task) < length:
@@ -522,98 +545,53 @@ def _per_step(policy, pool, adversary, name, length, n_episodes, sequence, deter
         requests = [EpisodeRequest({"task": adversary.task[:length]}, int(s)) for s in seeds]
     else:
         requests = [EpisodeRequest({"max_subtasks": length}, int(s), installed) for s in seeds]
-    with _progress(progress_bar, n_episodes, f"{name} adversary") as bar:
-        steps = run_episodes(
-            policy,
-            pool,
-            requests,
-            batch_size=min(batch_size, n_episodes),
-            deterministic=deterministic,
-            on_outcome=lambda r, o: tally.add(o),
-            progress=bar,
-        )
-    return _result_from(tally, name, length, multitask.subtasks, env_steps=steps, episodes_run=tally.episodes)
+    steps = job.run(requests, n_episodes, f"{job.name} adversary", lambda r, o: tally.add(o))
+    return tally, {"env_steps": steps, "episodes_run": tally.episodes}
 
 
 def _task_name(task: Sequence[int], subtasks: Sequence[str]) -> str:
     return "-".join(subtasks[s] for s in task)
 
 
-def _exhaustive(policy, pool, tasks, name, length, n_episodes, sequence, deterministic, batch_size, progress_bar):
+def _exhaustive(job: _EvalJob, tasks: Sequence[tuple[int, ...]]) -> _PathOutcome:
     """Every task on the same start-state seeds; the headline figures are the worst task's."""
-    multitask = pool.multitask
+    multitask = job.pool.multitask
     subtasks = multitask.subtasks
-    tallies = [_Tally(multitask.num_subtasks, length) for _ in tasks]
-    seeds = _episode_seeds(sequence, n_episodes)
+    tallies = [_Tally(multitask.num_subtasks, job.length) for _ in tasks]
+    seeds = _episode_seeds(job.eval_sequence, job.n_episodes)
     requests = (EpisodeRequest({"task": task}, int(s), tag=index) for index, task in enumerate(tasks) for s in seeds)
-    total = len(tasks) * n_episodes
-    with _progress(progress_bar, total, "exhaustive adversary") as bar:
-        steps = run_episodes(
-            policy,
-            pool,
-            requests,
-            batch_size=min(batch_size, total),
-            deterministic=deterministic,
-            on_outcome=lambda r, o: tallies[r.tag].add(o),
-            progress=bar,
-        )
+    total = len(tasks) * job.n_episodes
+    steps = job.run(requests, total, "exhaustive adversary", lambda r, o: tallies[r.tag].add(o))
     # Worst: lowest success rate, then fewest subtasks completed, then the first in task order.
     worst = min(range(len(tasks)), key=lambda i: (tallies[i].success_rate, tallies[i].mean_completed, i))
     rates = {_task_name(task, subtasks): tallies[i].success_rate for i, task in enumerate(tasks)}
-    return _result_from(
-        tallies[worst],
-        name,
-        length,
-        subtasks,
-        env_steps=steps,
-        episodes_run=total,
-        worst_task=tuple(subtasks[s] for s in tasks[worst]),
-        worst_task_success_rate=tallies[worst].success_rate,
-        task_success_rates=rates,
-        search={
+    return tallies[worst], {
+        "env_steps": steps,
+        "episodes_run": total,
+        "worst_task": tuple(subtasks[s] for s in tasks[worst]),
+        "worst_task_success_rate": tallies[worst].success_rate,
+        "task_success_rates": rates,
+        "search": {
             "tasks": len(tasks),
-            "episodes_per_task": n_episodes,
+            "episodes_per_task": job.n_episodes,
             "mean_task_success_rate": float(np.mean(list(rates.values()))),
         },
-    )
+    }
 
 
-def _mcts(
-    policy,
-    pool,
-    adversary,
-    name,
-    length,
-    n_episodes,
-    search_sequence,
-    eval_sequence,
-    deterministic,
-    batch_size,
-    progress_bar,
-):
+def _mcts(job: _EvalJob, adversary: MCTSAdversary) -> _PathOutcome:
     """UCT search for a failing task, then that task on fresh episodes."""
-    multitask = pool.multitask
-    search_seed = int(search_sequence.generate_state(1)[0])
-    with _progress(progress_bar, adversary.n_simulations, "MCTS search") as bar:
-        found = adversary.search(policy, pool, length, seed=search_seed, deterministic=deterministic, progress=bar)
-    tally = _Tally(multitask.num_subtasks, length)
-    seeds = _episode_seeds(eval_sequence, n_episodes)
-    requests = [EpisodeRequest({"task": found.task}, int(s)) for s in seeds]
-    with _progress(progress_bar, n_episodes, "MCTS task") as bar:
-        steps = run_episodes(
-            policy,
-            pool,
-            requests,
-            batch_size=min(batch_size, n_episodes),
-            deterministic=deterministic,
-            on_outcome=lambda r, o: tally.add(o),
-            progress=bar,
+    multitask = job.pool.multitask
+    search_seed = int(job.search_sequence.generate_state(1)[0])
+    with _progress(job.progress_bar, adversary.n_simulations, "MCTS search") as bar:
+        found = adversary.search(
+            job.policy, job.pool, job.length, seed=search_seed, deterministic=job.deterministic, progress=bar
         )
-    return _result_from(
-        tally,
-        name,
-        length,
-        multitask.subtasks,
+    tally = _Tally(multitask.num_subtasks, job.length)
+    seeds = _episode_seeds(job.eval_sequence, job.n_episodes)
+    requests = [EpisodeRequest({"task": found.task}, int(s)) for s in seeds]
+    steps = job.run(requests, job.n_episodes, "MCTS task", lambda r, o: tally.add(o))
+    return tally, dict(
         env_steps=found.env_steps + steps,
         episodes_run=found.simulations + tally.episodes,
         worst_task=tuple(multitask.subtasks[s] for s in found.task),
