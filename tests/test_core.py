@@ -26,9 +26,7 @@ LEFT, RIGHT, UP = 0, 1, 2
 
 def play(env, policy=safe_action, max_steps=10_000):
     """Run one episode from the current state; return the list of (obs, reward, term, trunc, info)."""
-    obs = env.unwrapped._dict_observation(
-        env.unwrapped._observe(env.unwrapped.state, env.unwrapped.current_subtask), env.unwrapped.current_subtask
-    )
+    obs = env.unwrapped.current_observation()
     out = []
     for _ in range(max_steps):
         obs, reward, terminated, truncated, info = env.step(policy(obs))
@@ -256,6 +254,48 @@ def test_external_adversary_defers_the_jump():
     assert env.history == [UP, RIGHT] and env.steps_in_subtask == 0
     with pytest.raises(RuntimeError, match="only valid right after"):
         env.choose_next_subtask(0)
+
+
+def same_observation(a, b):
+    return int(a["subtask"]) == int(b["subtask"]) and np.array_equal(a["observation"], b["observation"])
+
+
+def test_current_observation_is_what_the_last_reset_step_or_jump_returned():
+    env = RoomsEnv(adversary=ExternalAdversary())
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.current_observation()
+    obs, _ = env.reset(seed=0, options={"initial_state": (0.5, 3.5), "initial_subtask": "up"})
+    assert same_observation(env.current_observation(), obs)
+    obs, *_ = env.step([1.0, 1.0])
+    assert same_observation(env.current_observation(), obs)
+    obs, _, _, _, info = env.step([1.0, 1.0])
+    assert info["awaiting_adversary"]  # the completion observation, in the completed subtask
+    assert same_observation(env.current_observation(), obs) and int(obs["subtask"]) == UP
+    obs, _ = env.choose_next_subtask("left")
+    assert same_observation(env.current_observation(), obs) and int(obs["subtask"]) == LEFT
+
+
+def test_naive_start_is_an_optional_hook_of_the_contract():
+    from robust_options.envs import MultiTaskEnv
+    from robust_options.envs.finite import GridRoomsEnv
+    from robust_options.envs.wrappers import SubtaskMDP
+
+    rooms = RoomsEnv()
+    assert rooms.supports_naive_start
+    rooms.reset(seed=3)
+    first = rooms.sample_naive_initial_state(LEFT)
+    rooms.reset(seed=3)
+    np.testing.assert_array_equal(rooms.sample_naive_initial_state(LEFT), first)  # from the env's np_random
+
+    class WithoutNaive(RoomsEnv):
+        sample_naive_initial_state = MultiTaskEnv.sample_naive_initial_state
+
+    for env in (WithoutNaive(), GridRoomsEnv()):
+        assert not env.supports_naive_start
+        with pytest.raises(NotImplementedError, match="offers no NAIVE start distribution"):
+            env.sample_naive_initial_state(0)
+        with pytest.raises(ValueError, match="does not override sample_naive_initial_state"):
+            SubtaskMDP(env, 0, start="naive")
 
 
 def test_seeding_is_deterministic():

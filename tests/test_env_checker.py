@@ -15,6 +15,7 @@ from robust_options.envs import ENV_IDS, MultiTaskEnv, check_multitask_env
 from robust_options.envs.env_checker import (
     check_completion_info,
     check_determinism,
+    check_naive_start,
     check_reset_options,
     check_structure,
     check_subtask_functions,
@@ -206,6 +207,41 @@ class WrongRelabelledReward(LineEnv):
         reward = functions.reward
         functions.reward = lambda *args: reward(*args) + 1.0
         return functions
+
+
+class NaiveLineEnv(LineEnv):
+    """LineEnv with NAIVE's start distribution (anywhere in [-1, 1]); it refuses final initial states."""
+
+    def sample_naive_initial_state(self, subtask):
+        return float(self.np_random.uniform(-1.0, 1.0))
+
+    def _check_initial_state(self, state, subtask):
+        if self._is_complete(float(state), subtask):
+            raise ValueError(f"initial_state {state} already completes subtask {subtask}")
+        return float(state)
+
+
+class NaiveStartUnseeded(NaiveLineEnv):
+    def sample_naive_initial_state(self, subtask):
+        return float(np.random.default_rng().uniform(-1.0, 1.0))
+
+
+class NaiveStartAlreadyFinal(NaiveLineEnv):
+    def sample_naive_initial_state(self, subtask):
+        return 2.5 if subtask == 0 else -2.5
+
+
+@pytest.mark.parametrize(
+    ("env_class", "message"),
+    [(NaiveStartUnseeded, "must draw from the env's np_random"), (NaiveStartAlreadyFinal, "reset refuses")],
+)
+def test_check_naive_start_catches_a_broken_hook(env_class, message):
+    check_naive_start(NaiveLineEnv())
+    check_naive_start(LineEnv())  # no hook offered: the base's NotImplementedError is all there is to check
+    with pytest.raises(AssertionError, match=message):
+        check_naive_start(env_class())
+    with pytest.raises(AssertionError, match=message):
+        check_multitask_env(env_class(), towards_goal, steps=200)
 
 
 @pytest.mark.parametrize(

@@ -90,7 +90,7 @@ from robust_options.algos.subtask_training import (
     multitask_weights,
     value_payload,
 )
-from robust_options.envs.core import get_multitask_env
+from robust_options.envs.core import get_multitask_env, require_naive_start
 from robust_options.eval.rollouts import EnvPool, EpisodeRequest, run_episodes
 
 __all__ = ["AROSAC", "AROSAC_HYPERPARAMETERS", "DAGGER", "NAIVE", "EnvFactory", "WorkerReplayBuffers"]
@@ -419,13 +419,10 @@ class AROSAC(BaseAlgorithm):
             ) from error
         if self.start_distribution == "naive":
             prototype = self._env_factory()
-            multitask = get_multitask_env(prototype)
-            if not callable(getattr(multitask, "sample_naive_initial_state", None)):
-                raise ValueError(
-                    f"env: {type(self).__name__} needs the env's hand-chosen start distribution, but "
-                    f"{type(multitask).__name__} has no sample_naive_initial_state(subtask)"
-                )
-            prototype.close()
+            try:
+                require_naive_start(prototype, f"env: {type(self).__name__}")
+            finally:
+                prototype.close()
 
     @property
     def num_subtasks(self) -> int:

@@ -24,7 +24,10 @@ Subclasses implement the physics in a handful of hooks (``_sample_initial_state`
 ``_check_initial_state``, ``_transition``, ``_is_complete``, ``_jump``, ``_observe``) and inherit
 the bookkeeping. Where the dynamics do not depend on the subtask, an env also exposes
 :attr:`MultiTaskEnv.subtask_functions`, batched per-subtask reward, completion and jump functions
-on observations, so that one stored step can train every option (relabelling).
+on observations, so that one stored step can train every option (relabelling). An env may also
+offer NAIVE's hand-chosen start distribution, the optional hook
+:meth:`MultiTaskEnv.sample_naive_initial_state` (:attr:`MultiTaskEnv.supports_naive_start` says
+whether it does).
 
 Actions outside a ``Box`` action space are clipped to it (the Stable-Baselines3 convention);
 non-finite or malformed actions raise ``ValueError``.
@@ -58,6 +61,7 @@ __all__ = [
     "get_multitask_env",
     "parse_subtask",
     "parse_task",
+    "require_naive_start",
 ]
 
 
@@ -236,6 +240,21 @@ def get_multitask_env(env: gym.Env) -> MultiTaskEnv:
     return unwrapped
 
 
+def require_naive_start(env: gym.Env, who: str) -> MultiTaskEnv:
+    """The multi-task env under ``env``, if it offers NAIVE's start distribution; else ``ValueError`` naming ``who``.
+
+    The one check of the optional :meth:`MultiTaskEnv.sample_naive_initial_state` hook, for
+    everything that starts episodes from it (the NAIVE baseline, ``SubtaskMDP(start="naive")``).
+    """
+    multitask = get_multitask_env(env)
+    if not multitask.supports_naive_start:
+        raise ValueError(
+            f"{who} needs the env's hand-chosen start distribution, but {type(multitask).__name__} does not "
+            "offer one (it does not override sample_naive_initial_state(subtask))"
+        )
+    return multitask
+
+
 # --------------------------------------------------------------------------------------------
 # The base env.
 # --------------------------------------------------------------------------------------------
@@ -353,6 +372,32 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
     def subtask_functions(self) -> SubtaskFunctions | None:
         """Batched per-subtask reward/completion/jump for relabelling, or ``None`` where unavailable."""
         return None
+
+    def current_observation(self) -> dict[str, Any]:
+        """The observation of the current state in the current subtask (what the last reset, step or jump returned).
+
+        After a completion that waits for an external adversary, it is the completion observation
+        in the completed subtask; after :meth:`choose_next_subtask`, the post-jump one.
+        """
+        if self.state is None:
+            raise RuntimeError("current_observation() needs an episode: call reset() first")
+        return self._dict_observation(self._observe(self.state, self.current_subtask), self.current_subtask)
+
+    # ---------------------------------------------------------------- optional hook: NAIVE's start distribution
+    def sample_naive_initial_state(self, subtask: int) -> StateT:
+        """A start state for ``subtask`` from the env's hand-chosen NAIVE distribution (from ``self.np_random``).
+
+        Optional (the NAIVE baseline needs it, nothing else does): envs that offer one override this
+        method, and :attr:`supports_naive_start` then says ``True``. The base raises
+        ``NotImplementedError``. A state it returns must pass ``reset(options={"initial_state": ...})``.
+        """
+        raise NotImplementedError(f"{type(self).__name__} offers no NAIVE start distribution")
+
+    @property
+    def supports_naive_start(self) -> bool:
+        """Whether the env overrides :meth:`sample_naive_initial_state` (NAIVE can train on it)."""
+        method = getattr(type(self), "sample_naive_initial_state", None)
+        return callable(method) and method is not MultiTaskEnv.sample_naive_initial_state
 
     # ---------------------------------------------------------------- hooks for subclasses
     @abc.abstractmethod
@@ -606,7 +651,7 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
         self._on_jump()
         if self.render_mode == "human":
             self.render()
-        return self._dict_observation(self._observe(self.state, nxt), nxt), info
+        return self.current_observation(), info
 
     @property
     def awaiting_adversary(self) -> bool:

@@ -11,7 +11,10 @@ library's algorithms read on top of it, on real rollouts:
 * :func:`check_time_limits`: truncation exactly when a per-subtask or per-episode limit is reached;
 * :func:`check_determinism`: the same seed gives the same observations, rewards and subtasks;
 * :func:`check_subtask_functions`: where the env offers them, the relabelling functions agree
-  with the env's own steps (reward, completion, jump, every candidate).
+  with the env's own steps (reward, completion, jump, every candidate);
+* :func:`check_naive_start`: where the env offers NAIVE's start distribution
+  (``sample_naive_initial_state``), its states are seeded by the env's ``reset`` and accepted
+  as ``initial_state``; where it does not, the hook raises ``NotImplementedError``.
 
 Each raises ``AssertionError`` naming the broken rule. Completions are needed to check most of the
 contract: pass a ``policy`` (observation dict -> action) that completes subtasks when random
@@ -34,6 +37,7 @@ __all__ = [
     "check_completion_info",
     "check_determinism",
     "check_multitask_env",
+    "check_naive_start",
     "check_reset_options",
     "check_structure",
     "check_subtask_functions",
@@ -277,6 +281,39 @@ def check_subtask_functions(env: gym.Env, policy: Policy | None = None, seed: in
                 )
 
 
+def check_naive_start(env: gym.Env, seed: int = 0, samples: int = 3) -> None:
+    """The optional NAIVE hook: seeded by ``reset``, accepted by ``reset(options={"initial_state": ...})``.
+
+    An env that does not offer it (``supports_naive_start`` is ``False``) must raise
+    ``NotImplementedError`` from ``sample_naive_initial_state``, as the base class does.
+    """
+    multitask = get_multitask_env(env)
+    if not multitask.supports_naive_start:
+        try:
+            multitask.sample_naive_initial_state(0)
+        except NotImplementedError:
+            return
+        raise AssertionError("supports_naive_start is False, but sample_naive_initial_state did not raise")
+    for subtask in range(multitask.num_subtasks):
+        draws = []
+        for _ in range(2):
+            env.reset(seed=seed)
+            draws.append([multitask.sample_naive_initial_state(subtask) for _ in range(samples)])
+        assert all(_same(a, b) for a, b in zip(*draws)), (
+            f"sample_naive_initial_state({subtask}) must draw from the env's np_random "
+            "(the same seed gave other states)"
+        )
+        for state in draws[0]:
+            try:
+                observation, _ = env.reset(seed=seed, options={"initial_subtask": subtask, "initial_state": state})
+            except ValueError as error:
+                raise AssertionError(
+                    f"sample_naive_initial_state({subtask}) drew {state!r}, "
+                    f"which reset refuses as initial_state: {error}"
+                ) from None
+            assert int(observation["subtask"]) == subtask, "reset(initial_subtask=...) started in another subtask"
+
+
 def check_multitask_env(env: gym.Env, policy: Policy | None = None, *, seed: int = 0, steps: int = 500) -> int:
     """Check that ``env`` obeys the multi-task env contract; ``AssertionError`` names the first broken rule.
 
@@ -304,4 +341,5 @@ def check_multitask_env(env: gym.Env, policy: Policy | None = None, *, seed: int
     check_time_limits(env, policy, seed, steps)
     check_determinism(env, policy, seed, min(steps, 300))
     check_subtask_functions(env, policy, seed, steps)
+    check_naive_start(env, seed)
     return completions

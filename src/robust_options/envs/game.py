@@ -528,7 +528,7 @@ class OptionsView(gym.Env):
             else:
                 # The completion coincided with the end of the game: make the jump the env would make.
                 self.multitask_env.choose_next_subtask(choice)
-                return self._jumped_observation(), reward, terminated, truncated, info
+                return self.multitask_env.current_observation(), reward, terminated, truncated, info
         return self.game.observe(OPTIONS), reward, terminated, truncated, info
 
     def _choose(self, info: dict[str, Any]) -> int:
@@ -541,10 +541,6 @@ class OptionsView(gym.Env):
             np_random=env.np_random,
         )
         return int(self._adversary.choose(context))
-
-    def _jumped_observation(self) -> dict[str, Any]:
-        env = self.multitask_env
-        return env._dict_observation(env._observe(env.state, env.current_subtask), env.current_subtask)
 
     def _options_info(self) -> dict[str, Any]:
         info = dict(self._game.infos[OPTIONS])

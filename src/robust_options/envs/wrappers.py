@@ -45,7 +45,8 @@ from typing import Any, cast
 import gymnasium as gym
 import numpy as np
 
-from robust_options.envs.core import get_multitask_env, parse_subtask
+from robust_options._validation import discount, probability
+from robust_options.envs.core import get_multitask_env, parse_subtask, require_naive_start
 
 __all__ = ["BONUSES", "STARTS", "SubtaskMDP", "min_successor_value"]
 
@@ -124,21 +125,12 @@ class SubtaskMDP(gym.Wrapper):
         if start not in STARTS:
             raise ValueError(f"start must be one of {STARTS}, got {start!r}")
         if start == "naive":
-            if not callable(getattr(self.multitask, "sample_naive_initial_state", None)):
-                raise ValueError(
-                    f"start='naive': {type(self.multitask).__name__} offers no sample_naive_initial_state(subtask)"
-                )
+            require_naive_start(self.multitask, "start='naive'")
             if initial_states:
                 raise ValueError("initial_states: start='naive' draws from the env's NAIVE distribution only (no D)")
         self.start = start
-        if isinstance(mix, bool) or not isinstance(mix, (int, float, np.floating)) or not 0.0 <= mix <= 1.0:
-            raise ValueError(f"mix must be a probability in [0, 1], got {mix!r}")
-        self.mix = float(mix)
-        if gamma is None:
-            gamma = self.multitask.gamma
-        if not 0.0 < gamma < 1.0:
-            raise ValueError(f"gamma must lie in (0, 1), got {gamma}")
-        self.gamma = float(gamma)
+        self.mix = probability(mix, "mix")
+        self.gamma = discount(self.multitask.gamma if gamma is None else gamma, "gamma")
         self.initial_states: list[Any] = []
         if initial_states is not None:
             self.add_initial_states(initial_states)
@@ -207,8 +199,8 @@ class SubtaskMDP(gym.Wrapper):
         """A start state from NAIVE's distribution or ``D``; ``None`` for the env's own distribution."""
         rng = self.np_random
         if self.start == "naive":
-            # An optional method, checked in __init__ for start="naive".
-            return cast(Any, self.multitask).sample_naive_initial_state(self.subtask)
+            # An optional hook of the contract, checked in __init__ for start="naive".
+            return self.multitask.sample_naive_initial_state(self.subtask)
         if self.initial_states and rng.random() < self.mix:
             return self.initial_states[int(rng.integers(len(self.initial_states)))]
         return None
