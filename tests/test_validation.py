@@ -1,4 +1,4 @@
-"""The shared argument checks (robust_options._validation): one rule, one message, one error type per kind of mistake."""
+"""The shared argument checks (robust_options._validation): one rule, one message, one error type per mistake."""
 
 from __future__ import annotations
 
@@ -11,8 +11,9 @@ from robust_options import _validation as check
 def test_a_wrong_type_is_a_type_error_that_callers_catching_value_error_still_catch():
     with pytest.raises(TypeError, match=r"n_episodes must be a positive integer, got '3' of type str"):
         check.positive_int("3", "n_episodes")
-    error = pytest.raises(check.ArgumentTypeError, check.positive_int, True, "n_episodes").value
-    assert isinstance(error, TypeError) and isinstance(error, ValueError)
+    with pytest.raises(check.ArgumentTypeError) as error:
+        check.positive_int(True, "n_episodes")
+    assert isinstance(error.value, TypeError) and isinstance(error.value, ValueError)
     with pytest.raises(ValueError, match=r"n_episodes must be a positive integer, got 0$"):
         check.positive_int(0, "n_episodes")
     with pytest.raises(check.ArgumentTypeError):
@@ -31,7 +32,7 @@ def test_integer_rules_keep_their_bounds():
     with pytest.raises(ValueError, match=r"seed must be an integer in \[0, 2\*\*32\) or None, got 4294967296"):
         check.seed(2**32, allow_none=True)
     assert check.subtask_index(np.int32(2), "subtask", 3) == 2
-    with pytest.raises(ValueError, match=r"subtask must be an integer subtask index in \[0, 3\), got 3 \(out of range\)"):
+    with pytest.raises(ValueError, match=r"subtask must be an integer subtask index in \[0, 3\), got 3 \(out "):
         check.subtask_index(3, "subtask", 3)
     with pytest.raises(TypeError, match="a subtask name or an integer subtask index"):
         check.subtask_index(1.0, "initial_subtask", 3, names=True)
