@@ -540,6 +540,16 @@ class SubtaskTrainer:
             return float(self.model.log_ent_coef.detach().exp().item())
         return float(self.model.ent_coef_tensor.item())
 
+    def _start_fresh_episodes(self) -> None:
+        """Make the next ``learn`` call reset the env instead of continuing the episode in flight.
+
+        SB3's ``_setup_learn`` resets the env only when ``reset_num_timesteps`` is true or
+        ``_last_obs`` is ``None``. ``reset_num_timesteps=True`` would also restart ``num_timesteps``,
+        which ``learning_starts`` and ``train_freq`` count across iterations, so the trainer clears
+        ``_last_obs``, the one SB3 attribute that decides the reset, here and nowhere else.
+        """
+        self.model._last_obs = None
+
     def train_iteration(
         self,
         steps: int,
@@ -571,7 +581,7 @@ class SubtaskTrainer:
         # Every iteration is a function of (history, seed): reseed everything, and start fresh
         # episodes (the frozen value changed, so an episode in flight belongs to the old MDP).
         self.model.set_random_seed(seed)
-        self.model._last_obs = None
+        self._start_fresh_episodes()
         self.mdp.reset_statistics()
         before = self.model.num_timesteps
         self.model.learn(steps, reset_num_timesteps=False)
