@@ -367,21 +367,16 @@ class ROSAC(OffPolicyAlgorithm):
         k = self.num_subtasks
         self.log_ent_coef = None
         self.ent_coef_optimizer = None
-        if isinstance(self.ent_coef, str):
-            if not self.ent_coef.startswith("auto"):
-                raise ValueError(f"ent_coef must be a float, 'auto', 'auto_<init>' or K floats, got {self.ent_coef!r}")
-            init = float(self.ent_coef.split("_")[1]) if "_" in self.ent_coef else 1.0
-            if init <= 0:
-                raise ValueError(f"the initial value of ent_coef must be positive, got {init}")
-            self.log_ent_coef = th.full((k,), float(np.log(init)), device=self.device).requires_grad_(True)
+        # The one parse of ent_coef's forms ("auto", "auto_<init>", a number, K numbers) is the shared rule's.
+        initial = entropy_coefficient(self.ent_coef, "ent_coef", allow_sequence=True)
+        if isinstance(self.ent_coef, str):  # tuned per subtask, from the initial value
+            self.log_ent_coef = th.full((k,), float(np.log(initial)), device=self.device).requires_grad_(True)
             self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1))
         else:
-            values = (
-                np.broadcast_to(np.asarray(self.ent_coef, dtype=np.float64), (k,))
-                if np.ndim(self.ent_coef) == 0
-                else np.asarray(self.ent_coef, dtype=np.float64)
+            values = np.broadcast_to(
+                np.asarray(initial, dtype=np.float64), (k,) if np.ndim(initial) == 0 else (len(initial),)
             )
-            if values.shape != (k,) or not np.all(np.isfinite(values)) or np.any(values < 0):
+            if values.shape != (k,):
                 raise ValueError(f"ent_coef must be a non-negative float or {k} of them, got {self.ent_coef!r}")
             self.ent_coef_tensor = th.as_tensor(values.copy(), dtype=th.float32, device=self.device)
         self._completion_counts = np.zeros(k, dtype=np.int64)
