@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from robust_options._validation import integer
 from robust_options.envs.core import Adversary, MultiTaskEnv
 from robust_options.envs.finite.drawing import draw_grid_rooms, draw_states
 from robust_options.envs.finite.grid_rooms import build_grid_rooms
@@ -114,10 +115,9 @@ class FiniteMultiTaskEnv(MultiTaskEnv[int]):
         return _sample_index(self.np_random, self._start_weights[subtask])
 
     def _check_initial_state(self, state: Any, subtask: int) -> int:
-        if isinstance(state, (bool, np.bool_)) or not isinstance(state, (int, np.integer)):
-            if not (isinstance(state, np.ndarray) and state.shape == () and np.issubdtype(state.dtype, np.integer)):
-                raise ValueError(f"initial_state must be an integer state, got {state!r}")
-        value = int(state)
+        if isinstance(state, np.ndarray) and state.shape == () and np.issubdtype(state.dtype, np.integer):
+            state = state[()]  # a 0-d integer array, as np.int64
+        value = integer(state, "initial_state", rule="an integer state")
         if not 0 <= value < self.mdp.num_states:
             raise ValueError(f"initial_state {value} is out of range [0, {self.mdp.num_states})")
         if self.mdp.final[subtask, value]:
