@@ -580,6 +580,22 @@ def test_callbacks_get_sb3_s_locals_logs_and_episode_buffer(tmp_path):
     assert "r" in model.ep_info_buffer[0] and "l" in model.ep_info_buffer[0]
 
 
+def test_the_config_is_the_one_store_of_the_settings(tmp_path):
+    model = AROSAC("MultiTaskPolicy", gym.make("RobustRooms-v0"), **{**TINY, "gamma": 0.95, "initial_state_mix": 0.5})
+    config = model.config
+    assert (model.batch_size, model.gamma, model.initial_state_mix) == (config.batch_size, config.gamma, config.mix)
+    assert (model.batch_size, model.gamma, model.initial_state_mix) == (32, 0.95, 0.5)
+    assert config.net_arch == model.policy_kwargs["net_arch"] == model._policy_spec().net_arch == [16, 16]
+    assert model.trainer_config() == config  # a constant learning rate: the config as it is
+    with pytest.raises(AttributeError):
+        model.batch_size = 8  # read-only: the config is the store
+    model.save(tmp_path / "m.zip")
+    assert AROSAC.load(tmp_path / "m.zip").config == config
+    # SB3's load(path, **kwargs) sets attributes; a setting given that way lands in the config.
+    loaded = AROSAC.load(tmp_path / "m.zip", batch_size=64, train_freq=[2, "step"])
+    assert loaded.batch_size == loaded.trainer_config().batch_size == 64 and loaded.train_freq == (2, "step")
+
+
 def test_sb3_argument_forms():
     env = gym.make("RobustRooms-v0")
     legacy, sb3 = AROSAC(env, **TINY), AROSAC("MultiTaskPolicy", env, **TINY)

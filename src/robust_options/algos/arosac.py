@@ -48,6 +48,7 @@ Design decisions:
 from __future__ import annotations
 
 import copy
+import dataclasses
 import io
 import os
 import pathlib
@@ -68,16 +69,17 @@ from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
-from torch import nn
 
 from robust_options._validation import (
     check_saved_model,
     discount,
     entropy_coefficient,
     non_negative,
+    positive,
     positive_int,
     probability,
 )
+from robust_options._validation import seed as seed_check
 from robust_options._validation import target_entropy as target_entropy_check
 from robust_options.algos.parallel import BACKENDS, Backend, RayBackend, make_backend
 from robust_options.algos.policies import MultiTaskPolicy, check_multitask_spaces
@@ -180,12 +182,28 @@ def _default_workers(num_subtasks: int) -> int:
     return 1 if cpus <= 1 else max(1, num_subtasks)
 
 
-def _initial_ent_coef(ent_coef: float | str) -> float:
-    """The entropy coefficient SB3's SAC starts from (``"auto"``: 1, ``"auto_<x>"``: x)."""
-    return entropy_coefficient(ent_coef, "ent_coef")
-
-
 _POLICY_KWARGS = frozenset({"net_arch", "activation_fn", "n_critics", "optimizer_class", "optimizer_kwargs"})
+
+# AROSAC's read-only settings and the TrainerConfig field each one reads.
+_CONFIG_ATTRIBUTES = {
+    "initial_state_mix": "mix",
+    **{
+        name: name
+        for name in (
+            "batch_size",
+            "ent_coef",
+            "buffer_size",
+            "learning_starts",
+            "tau",
+            "gamma",
+            "train_freq",
+            "gradient_steps",
+            "target_entropy",
+            "relabel_completions",
+            "env_completion_bonus",
+        )
+    },
+}
 
 
 def _is_policy(policy: Any) -> bool:
@@ -271,6 +289,11 @@ class AROSAC(BaseAlgorithm):
     workers (now, or when they start), so ``CheckpointCallback(save_replay_buffer=True)`` works;
     ``replay_buffer`` is a handle to them (``None`` before the workers start).
 
+    Settings: :attr:`config` (a :class:`~robust_options.algos.subtask_training.TrainerConfig`) is the
+    one store of the subtask SACs' settings; ``batch_size``, ``gamma``, ``tau``, ``ent_coef`` and
+    the others of its fields are read-only views of it, and its network fields are read from
+    ``policy_kwargs``. :meth:`trainer_config` is that config at the current iteration's learning rate.
+
     What SB3 offers and AROSAC refuses, by design: several envs (``VecEnv.num_envs > 1``: every
     subtask already trains on its own env), action noise and gSDE.
     """
@@ -332,9 +355,7 @@ class AROSAC(BaseAlgorithm):
         defaults = AROSAC_HYPERPARAMETERS.get(env_id(env) or "", GENERIC_HYPERPARAMETERS)
         learning_rate = defaults["learning_rate"] if learning_rate is None else learning_rate
         if not callable(learning_rate):
-            if isinstance(learning_rate, bool) or not isinstance(learning_rate, (int, float)) or not learning_rate > 0:
-                raise ValueError(f"learning_rate must be a positive number or a schedule, got {learning_rate!r}")
-            learning_rate = float(learning_rate)
+            learning_rate = positive(learning_rate, "learning_rate")  # else a schedule, which SB3 calls
         source = env
         super().__init__(
             cast("str | type[BasePolicy]", policy),  # _is_policy admitted it (or it was swapped in above)
@@ -353,39 +374,47 @@ class AROSAC(BaseAlgorithm):
         self.n_rollouts = positive_int(n_rollouts, "n_rollouts", minimum=0)
         if self.start_distribution == "naive" and self.n_rollouts:
             raise ValueError(f"n_rollouts: {type(self).__name__} has no initial-state set D, so it takes no rollouts")
-        self.initial_state_mix = probability(initial_state_mix, "initial_state_mix")
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         self.backend = backend
         self.n_workers = positive_int(n_workers, "n_workers", allow_none=True)
         self.ray_address = ray_address
-        self.batch_size = positive_int(defaults["batch_size"] if batch_size is None else batch_size, "batch_size")
-        self.ent_coef = defaults["ent_coef"] if ent_coef is None else ent_coef
-        _initial_ent_coef(self.ent_coef)
-        self.buffer_size = positive_int(buffer_size, "buffer_size")
-        self.learning_starts = positive_int(learning_starts, "learning_starts", minimum=0)
-        self.tau = probability(tau, "tau", open_low=True)
-        self.gamma = discount(gamma, "gamma")
-        self.train_freq = check_train_freq(train_freq)
-        self.gradient_steps = positive_int(gradient_steps, "gradient_steps")
-        self.target_entropy = target_entropy_check(target_entropy)
-        self.relabel_completions = bool(relabel_completions)
+        ent_coef = defaults["ent_coef"] if ent_coef is None else ent_coef
+        entropy_coefficient(ent_coef, "ent_coef")  # refused now; _setup_model reads its initial value
         self.rollout_deterministic = bool(rollout_deterministic)
-        self.env_completion_bonus = bool(env_completion_bonus)
         self.ent_coef_decay = non_negative(ent_coef_decay, "ent_coef_decay")
         self.min_ent_coef = non_negative(min_ent_coef, "min_ent_coef")
-        if self.ent_coef_decay and isinstance(self.ent_coef, str):
-            raise ValueError(f"ent_coef_decay: a decay needs a fixed ent_coef, got ent_coef={self.ent_coef!r}")
+        if self.ent_coef_decay and isinstance(ent_coef, str):
+            raise ValueError(f"ent_coef_decay: a decay needs a fixed ent_coef, got ent_coef={ent_coef!r}")
         self.rollout_max_subtasks = positive_int(rollout_max_subtasks, "rollout_max_subtasks", allow_none=True)
         self.policy_kwargs = dict(self.policy_kwargs)
         self.policy_kwargs.setdefault("net_arch", list(defaults["net_arch"]))
         unknown = set(self.policy_kwargs) - _POLICY_KWARGS
         if unknown:
             raise ValueError(f"policy_kwargs: unknown keys {sorted(unknown)}; allowed are {sorted(_POLICY_KWARGS)}")
+        #: The one store of the subtask SACs' settings; the attributes of the same names read it.
+        self.config = TrainerConfig(
+            bonus=self.completion_bonus,
+            start=self.start_distribution,
+            mix=probability(initial_state_mix, "initial_state_mix"),
+            # The schedule's start; trainer_config() gives each iteration its own value.
+            learning_rate=float(learning_rate(1.0)) if callable(learning_rate) else learning_rate,
+            batch_size=positive_int(defaults["batch_size"] if batch_size is None else batch_size, "batch_size"),
+            ent_coef=ent_coef,
+            buffer_size=positive_int(buffer_size, "buffer_size"),
+            learning_starts=positive_int(learning_starts, "learning_starts", minimum=0),
+            tau=probability(tau, "tau", open_low=True),
+            gamma=discount(gamma, "gamma"),
+            train_freq=check_train_freq(train_freq),
+            gradient_steps=positive_int(gradient_steps, "gradient_steps"),
+            target_entropy=target_entropy_check(target_entropy),
+            relabel_completions=bool(relabel_completions),
+            env_completion_bonus=bool(env_completion_bonus),
+            **TrainerConfig.network_fields(self.policy_kwargs),
+        )
         if self.seed is None:
             self.seed = int(np.random.SeedSequence().generate_state(1)[0])
-        elif isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or not 0 <= self.seed < 2**32:
-            raise ValueError(f"seed must be an integer in [0, 2**32) or None, got {self.seed!r}")
+        self.seed = seed_check(self.seed, "seed", allow_none=True)
         # Run state (a saved model restores these).
         self.iteration = 0
         self.initial_states: list[list[Any]] | None = None
@@ -431,6 +460,7 @@ class AROSAC(BaseAlgorithm):
         return int(cast(spaces.Discrete, subtask_space).n)
 
     def _setup_model(self) -> None:
+        self._adopt_legacy_settings()
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         self.policy = self.policy_class(  # type: ignore[assignment]
@@ -438,45 +468,91 @@ class AROSAC(BaseAlgorithm):
         ).to(self.device)
         k = self.num_subtasks
         if self.ent_coef_values is None:
-            self.ent_coef_values = np.full(k, _initial_ent_coef(self.ent_coef), dtype=np.float32)
+            self.ent_coef_values = np.full(k, entropy_coefficient(self.ent_coef, "ent_coef"), dtype=np.float32)
         self.ent_coef_values = np.asarray(self.ent_coef_values, dtype=np.float32)
         if self.initial_states is None:
             self.initial_states = [[] for _ in range(k)]
 
+    def _adopt_legacy_settings(self) -> None:
+        """Fold settings found as plain attributes into :attr:`config` (SB3's ``load`` puts them there).
+
+        Files saved before the config was the one store hold each setting as an attribute, and
+        ``load(path, batch_size=...)`` sets one the same way; the properties below would hide them.
+        The network fields are re-read from ``policy_kwargs``, their source, which ``load`` restores.
+        """
+        given = {field: self.__dict__.pop(name) for name, field in _CONFIG_ATTRIBUTES.items() if name in self.__dict__}
+        if "train_freq" in given:
+            given["train_freq"] = check_train_freq(given["train_freq"])  # a JSON list in old files
+        self.config = dataclasses.replace(self.config, **given, **TrainerConfig.network_fields(self.policy_kwargs))
+
     def _policy_spec(self) -> PolicySpec:
-        return PolicySpec(
-            # check_multitask_spaces admitted these spaces.
-            observation_space=cast(spaces.Dict, self.observation_space),
-            action_space=cast(spaces.Box, self.action_space),
-            net_arch=self.policy_kwargs["net_arch"],
-            activation_fn=self.policy_kwargs.get("activation_fn", nn.ReLU),
-            n_critics=self.policy_kwargs.get("n_critics", 2),
-        )
+        # check_multitask_spaces admitted these spaces.
+        return self.config.policy_spec(cast(spaces.Dict, self.observation_space), cast(spaces.Box, self.action_space))
 
     def trainer_config(self) -> TrainerConfig:
-        """The settings every subtask's SAC and subtask MDP are built with."""
-        return TrainerConfig(
-            bonus=self.completion_bonus,
-            start=self.start_distribution,
-            mix=self.initial_state_mix,
-            learning_rate=float(self.lr_schedule(self._current_progress_remaining)),
-            batch_size=self.batch_size,
-            ent_coef=self.ent_coef,
-            buffer_size=self.buffer_size,
-            learning_starts=self.learning_starts,
-            tau=self.tau,
-            gamma=self.gamma,
-            train_freq=check_train_freq(self.train_freq),  # a loaded model holds a JSON list
-            gradient_steps=self.gradient_steps,
-            target_entropy=self.target_entropy,
-            net_arch=self.policy_kwargs["net_arch"],
-            activation_fn=self.policy_kwargs.get("activation_fn", nn.ReLU),
-            n_critics=self.policy_kwargs.get("n_critics", 2),
-            relabel_completions=self.relabel_completions,
-            optimizer_class=self.policy_kwargs.get("optimizer_class"),
-            optimizer_kwargs=self.policy_kwargs.get("optimizer_kwargs"),
-            env_completion_bonus=getattr(self, "env_completion_bonus", True),
-        )
+        """The settings every subtask's SAC and subtask MDP are built with, at this iteration's learning rate."""
+        return dataclasses.replace(self.config, learning_rate=float(self.lr_schedule(self._current_progress_remaining)))
+
+    # ------------------------------------------------------------------ settings (read-only views of config)
+    @property
+    def initial_state_mix(self) -> float:
+        """Probability that a subtask MDP's reset draws from D (``config.mix``)."""
+        return self.config.mix
+
+    @property
+    def batch_size(self) -> int:
+        """Each subtask SAC's batch size."""
+        return self.config.batch_size
+
+    @property
+    def ent_coef(self) -> float | str:
+        """The entropy coefficient as given: a float, ``"auto"`` or ``"auto_<init>"``."""
+        return self.config.ent_coef
+
+    @property
+    def buffer_size(self) -> int:
+        """Each subtask SAC's replay buffer size."""
+        return self.config.buffer_size
+
+    @property
+    def learning_starts(self) -> int:
+        """Steps of each subtask before its SAC trains, counted once over the run."""
+        return self.config.learning_starts
+
+    @property
+    def tau(self) -> float:
+        """The target networks' soft-update rate."""
+        return self.config.tau
+
+    @property
+    def gamma(self) -> float:
+        """The discount."""
+        return self.config.gamma
+
+    @property
+    def train_freq(self) -> int | tuple[int, str]:
+        """SB3's ``train_freq``: an int or ``(n, "step" | "episode")``."""
+        return self.config.train_freq
+
+    @property
+    def gradient_steps(self) -> int:
+        """Gradient steps per update."""
+        return self.config.gradient_steps
+
+    @property
+    def target_entropy(self) -> float | str:
+        """The entropy target of a tuned ``ent_coef``."""
+        return self.config.target_entropy
+
+    @property
+    def relabel_completions(self) -> bool:
+        """Whether stored completion rewards are recomputed with each new frozen value."""
+        return self.config.relabel_completions
+
+    @property
+    def env_completion_bonus(self) -> bool:
+        """Whether the subtask MDPs keep the env's completion bonus B."""
+        return self.config.env_completion_bonus
 
     # ------------------------------------------------------------------ workers
     def _workers(self) -> Backend:

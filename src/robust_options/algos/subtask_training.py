@@ -386,6 +386,40 @@ class TrainerConfig:
     optimizer_kwargs: dict[str, Any] | None = None
     env_completion_bonus: bool = True
 
+    @staticmethod
+    def network_fields(policy_kwargs: Mapping[str, Any]) -> dict[str, Any]:
+        """The network fields (``net_arch`` ... ``optimizer_kwargs``) from SB3's ``policy_kwargs``, their one source.
+
+        ``policy_kwargs`` needs ``net_arch``; the others default as SB3's and :class:`MultiTaskPolicy`'s do.
+        """
+        return {
+            "net_arch": policy_kwargs["net_arch"],
+            "activation_fn": policy_kwargs.get("activation_fn", nn.ReLU),
+            "n_critics": policy_kwargs.get("n_critics", 2),
+            "optimizer_class": policy_kwargs.get("optimizer_class"),
+            "optimizer_kwargs": policy_kwargs.get("optimizer_kwargs"),
+        }
+
+    def sac_policy_kwargs(self) -> dict[str, Any]:
+        """The ``policy_kwargs`` of every subtask's SB3 ``SAC`` (no optimiser entries when left to SB3's Adam)."""
+        return {
+            "net_arch": self.net_arch,
+            "activation_fn": self.activation_fn,
+            "n_critics": self.n_critics,
+            **({"optimizer_class": self.optimizer_class} if self.optimizer_class is not None else {}),
+            **({"optimizer_kwargs": self.optimizer_kwargs} if self.optimizer_kwargs is not None else {}),
+        }
+
+    def policy_spec(self, observation_space: spaces.Dict, action_space: spaces.Box) -> PolicySpec:
+        """The shape of the :class:`MultiTaskPolicy` these SACs are slices of (for the frozen value)."""
+        return PolicySpec(
+            observation_space,
+            action_space,
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            n_critics=self.n_critics,
+        )
+
 
 @dataclass
 class IterationSteps:
@@ -475,13 +509,7 @@ class SubtaskTrainer:
             target_entropy=config.target_entropy,
             replay_buffer_class=SubtaskReplayBuffer,
             replay_buffer_kwargs={"store_completions": robust and config.relabel_completions},
-            policy_kwargs={
-                "net_arch": config.net_arch,
-                "activation_fn": config.activation_fn,
-                "n_critics": config.n_critics,
-                **({"optimizer_class": config.optimizer_class} if config.optimizer_class is not None else {}),
-                **({"optimizer_kwargs": config.optimizer_kwargs} if config.optimizer_kwargs is not None else {}),
-            },
+            policy_kwargs=config.sac_policy_kwargs(),
             seed=int(seed),
             device="cpu",
             verbose=0,
