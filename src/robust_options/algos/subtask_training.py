@@ -46,6 +46,7 @@ from stable_baselines3.common.utils import ConstantSchedule
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 
+from robust_options._validation import subtask_index
 from robust_options.algos.policies import MultiTaskPolicy, StackedLinear
 from robust_options.envs.core import get_multitask_env
 from robust_options.envs.wrappers import SubtaskMDP
@@ -166,11 +167,7 @@ def _critic_layers(policy: MultiTaskPolicy, name: str) -> list[StackedLinear]:
 
 
 def _check_subtask(policy: MultiTaskPolicy, subtask: int) -> int:
-    if isinstance(subtask, bool) or not isinstance(subtask, (int, np.integer)):
-        raise TypeError(f"subtask must be an integer index, got {type(subtask).__name__}")
-    if not 0 <= subtask < policy.num_subtasks:
-        raise ValueError(f"subtask {subtask} is out of range [0, {policy.num_subtasks})")
-    return int(subtask)
+    return subtask_index(subtask, "subtask", policy.num_subtasks)
 
 
 def multitask_weights(policy: MultiTaskPolicy, subtask: int) -> SubtaskWeights:
@@ -389,6 +386,40 @@ class TrainerConfig:
     optimizer_kwargs: dict[str, Any] | None = None
     env_completion_bonus: bool = True
 
+    @staticmethod
+    def network_fields(policy_kwargs: Mapping[str, Any]) -> dict[str, Any]:
+        """The network fields (``net_arch`` ... ``optimizer_kwargs``) from SB3's ``policy_kwargs``, their one source.
+
+        ``policy_kwargs`` needs ``net_arch``; the others default as SB3's and :class:`MultiTaskPolicy`'s do.
+        """
+        return {
+            "net_arch": policy_kwargs["net_arch"],
+            "activation_fn": policy_kwargs.get("activation_fn", nn.ReLU),
+            "n_critics": policy_kwargs.get("n_critics", 2),
+            "optimizer_class": policy_kwargs.get("optimizer_class"),
+            "optimizer_kwargs": policy_kwargs.get("optimizer_kwargs"),
+        }
+
+    def sac_policy_kwargs(self) -> dict[str, Any]:
+        """The ``policy_kwargs`` of every subtask's SB3 ``SAC`` (no optimiser entries when left to SB3's Adam)."""
+        return {
+            "net_arch": self.net_arch,
+            "activation_fn": self.activation_fn,
+            "n_critics": self.n_critics,
+            **({"optimizer_class": self.optimizer_class} if self.optimizer_class is not None else {}),
+            **({"optimizer_kwargs": self.optimizer_kwargs} if self.optimizer_kwargs is not None else {}),
+        }
+
+    def policy_spec(self, observation_space: spaces.Dict, action_space: spaces.Box) -> PolicySpec:
+        """The shape of the :class:`MultiTaskPolicy` these SACs are slices of (for the frozen value)."""
+        return PolicySpec(
+            observation_space,
+            action_space,
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            n_critics=self.n_critics,
+        )
+
 
 @dataclass
 class IterationSteps:
@@ -478,13 +509,7 @@ class SubtaskTrainer:
             target_entropy=config.target_entropy,
             replay_buffer_class=SubtaskReplayBuffer,
             replay_buffer_kwargs={"store_completions": robust and config.relabel_completions},
-            policy_kwargs={
-                "net_arch": config.net_arch,
-                "activation_fn": config.activation_fn,
-                "n_critics": config.n_critics,
-                **({"optimizer_class": config.optimizer_class} if config.optimizer_class is not None else {}),
-                **({"optimizer_kwargs": config.optimizer_kwargs} if config.optimizer_kwargs is not None else {}),
-            },
+            policy_kwargs=config.sac_policy_kwargs(),
             seed=int(seed),
             device="cpu",
             verbose=0,
@@ -543,6 +568,16 @@ class SubtaskTrainer:
             return float(self.model.log_ent_coef.detach().exp().item())
         return float(self.model.ent_coef_tensor.item())
 
+    def _start_fresh_episodes(self) -> None:
+        """Make the next ``learn`` call reset the env instead of continuing the episode in flight.
+
+        SB3's ``_setup_learn`` resets the env only when ``reset_num_timesteps`` is true or
+        ``_last_obs`` is ``None``. ``reset_num_timesteps=True`` would also restart ``num_timesteps``,
+        which ``learning_starts`` and ``train_freq`` count across iterations, so the trainer clears
+        ``_last_obs``, the one SB3 attribute that decides the reset, here and nowhere else.
+        """
+        self.model._last_obs = None
+
     def train_iteration(
         self,
         steps: int,
@@ -574,7 +609,7 @@ class SubtaskTrainer:
         # Every iteration is a function of (history, seed): reseed everything, and start fresh
         # episodes (the frozen value changed, so an episode in flight belongs to the old MDP).
         self.model.set_random_seed(seed)
-        self.model._last_obs = None
+        self._start_fresh_episodes()
         self.mdp.reset_statistics()
         before = self.model.num_timesteps
         self.model.learn(steps, reset_num_timesteps=False)

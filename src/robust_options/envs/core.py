@@ -24,7 +24,10 @@ Subclasses implement the physics in a handful of hooks (``_sample_initial_state`
 ``_check_initial_state``, ``_transition``, ``_is_complete``, ``_jump``, ``_observe``) and inherit
 the bookkeeping. Where the dynamics do not depend on the subtask, an env also exposes
 :attr:`MultiTaskEnv.subtask_functions`, batched per-subtask reward, completion and jump functions
-on observations, so that one stored step can train every option (relabelling).
+on observations, so that one stored step can train every option (relabelling). An env may also
+offer NAIVE's hand-chosen start distribution, the optional hook
+:meth:`MultiTaskEnv.sample_naive_initial_state` (:attr:`MultiTaskEnv.supports_naive_start` says
+whether it does).
 
 Actions outside a ``Box`` action space are clipped to it (the Stable-Baselines3 convention);
 non-finite or malformed actions raise ``ValueError``.
@@ -42,7 +45,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import logger, spaces
 
-from robust_options._validation import positive_int
+from robust_options._validation import discount, finite_real, integer, positive_int, subtask_index
 from robust_options.envs.rendering import HumanWindow
 
 StateT = TypeVar("StateT")
@@ -58,6 +61,7 @@ __all__ = [
     "get_multitask_env",
     "parse_subtask",
     "parse_task",
+    "require_naive_start",
 ]
 
 
@@ -194,12 +198,7 @@ def parse_subtask(subtask: int | str | np.integer, subtasks: Sequence[str], name
         if subtask not in subtasks:
             raise ValueError(f"{name}: unknown subtask {subtask!r}; the subtasks are {tuple(subtasks)}")
         return list(subtasks).index(subtask)
-    if isinstance(subtask, bool) or not isinstance(subtask, (int, np.integer)):
-        raise TypeError(f"{name} must be a subtask name or an integer index, got {type(subtask).__name__}")
-    index = int(subtask)
-    if not 0 <= index < len(subtasks):
-        raise ValueError(f"{name}: subtask index {index} is out of range [0, {len(subtasks)})")
-    return index
+    return subtask_index(subtask, name, len(subtasks), names=True)
 
 
 def parse_task(
@@ -239,6 +238,21 @@ def get_multitask_env(env: gym.Env) -> MultiTaskEnv:
             f"got {type(unwrapped).__name__}"
         )
     return unwrapped
+
+
+def require_naive_start(env: gym.Env, who: str) -> MultiTaskEnv:
+    """The multi-task env under ``env``, if it offers NAIVE's start distribution; else ``ValueError`` naming ``who``.
+
+    The one check of the optional :meth:`MultiTaskEnv.sample_naive_initial_state` hook, for
+    everything that starts episodes from it (the NAIVE baseline, ``SubtaskMDP(start="naive")``).
+    """
+    multitask = get_multitask_env(env)
+    if not multitask.supports_naive_start:
+        raise ValueError(
+            f"{who} needs the env's hand-chosen start distribution, but {type(multitask).__name__} does not "
+            "offer one (it does not override sample_naive_initial_state(subtask))"
+        )
+    return multitask
 
 
 # --------------------------------------------------------------------------------------------
@@ -308,12 +322,8 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
                 )
         self.successors: np.ndarray = allowed.copy()
         self.successors.setflags(write=False)
-        if not 0.0 < gamma < 1.0:
-            raise ValueError(f"gamma must lie in (0, 1), got {gamma}")
-        self.gamma = float(gamma)
-        if not np.isfinite(completion_bonus):
-            raise ValueError(f"completion_bonus must be finite, got {completion_bonus}")
-        self.completion_bonus = float(completion_bonus)
+        self.gamma = discount(gamma, "gamma")
+        self.completion_bonus = finite_real(completion_bonus, "completion_bonus")
         self.subtask_time_limit = positive_int(subtask_time_limit, "subtask_time_limit", allow_none=True)
         self.max_episode_steps = positive_int(max_episode_steps, "max_episode_steps", allow_none=True)
         self.initial_subtask: int | None = (
@@ -362,6 +372,32 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
     def subtask_functions(self) -> SubtaskFunctions | None:
         """Batched per-subtask reward/completion/jump for relabelling, or ``None`` where unavailable."""
         return None
+
+    def current_observation(self) -> dict[str, Any]:
+        """The observation of the current state in the current subtask (what the last reset, step or jump returned).
+
+        After a completion that waits for an external adversary, it is the completion observation
+        in the completed subtask; after :meth:`choose_next_subtask`, the post-jump one.
+        """
+        if self.state is None:
+            raise RuntimeError("current_observation() needs an episode: call reset() first")
+        return self._dict_observation(self._observe(self.state, self.current_subtask), self.current_subtask)
+
+    # ---------------------------------------------------------------- optional hook: NAIVE's start distribution
+    def sample_naive_initial_state(self, subtask: int) -> StateT:
+        """A start state for ``subtask`` from the env's hand-chosen NAIVE distribution (from ``self.np_random``).
+
+        Optional (the NAIVE baseline needs it, nothing else does): envs that offer one override this
+        method, and :attr:`supports_naive_start` then says ``True``. The base raises
+        ``NotImplementedError``. A state it returns must pass ``reset(options={"initial_state": ...})``.
+        """
+        raise NotImplementedError(f"{type(self).__name__} offers no NAIVE start distribution")
+
+    @property
+    def supports_naive_start(self) -> bool:
+        """Whether the env overrides :meth:`sample_naive_initial_state` (NAIVE can train on it)."""
+        method = getattr(type(self), "sample_naive_initial_state", None)
+        return callable(method) and method is not MultiTaskEnv.sample_naive_initial_state
 
     # ---------------------------------------------------------------- hooks for subclasses
     @abc.abstractmethod
@@ -470,9 +506,7 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
             task = parse_task(options["task"], self.subtasks, self.successors)
         max_subtasks = options.get("max_subtasks")
         if max_subtasks is not None:
-            if isinstance(max_subtasks, bool) or not isinstance(max_subtasks, (int, np.integer)) or max_subtasks < 1:
-                raise ValueError(f"options['max_subtasks'] must be a positive integer, got {max_subtasks!r}")
-            max_subtasks = int(max_subtasks)
+            max_subtasks = positive_int(max_subtasks, "options['max_subtasks']")
             if task is not None and max_subtasks != len(task):
                 raise ValueError(f"options: max_subtasks={max_subtasks} contradicts a task of length {len(task)}")
 
@@ -617,7 +651,7 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
         self._on_jump()
         if self.render_mode == "human":
             self.render()
-        return self._dict_observation(self._observe(self.state, nxt), nxt), info
+        return self.current_observation(), info
 
     @property
     def awaiting_adversary(self) -> bool:
@@ -626,9 +660,7 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
 
     # ---------------------------------------------------------------- helpers
     def _validate_choice(self, choice: Any, completed: int) -> int:
-        if isinstance(choice, bool) or not isinstance(choice, (int, np.integer)):
-            raise TypeError(f"the adversary must return an integer subtask index, got {choice!r}")
-        choice = int(choice)
+        choice = integer(choice, "the adversary's choice", rule="an integer subtask index")
         allowed = self.successors[completed]
         if not (0 <= choice < self.num_subtasks and allowed[choice]):
             raise ValueError(
