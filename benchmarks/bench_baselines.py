@@ -49,8 +49,11 @@ def _machine() -> str:
     return f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs (shared with other jobs)"
 
 
-def fixed_run(subtask: str, seed: int, steps: int, episodes: int) -> dict[str, Any]:
-    """One PAIRED run pinned to ``[subtask] * 5``, scored on ``[subtask]`` and ``[subtask] * 5``."""
+def fixed_run(subtask: str, seed: int, steps: int, episodes: int, learning_rate: float | None = None) -> dict[str, Any]:
+    """One PAIRED run pinned to ``[subtask] * 5``, scored on ``[subtask]`` and ``[subtask] * 5``.
+
+    ``learning_rate`` ``None``: PAIRED's setting for Rooms.
+    """
     import torch
 
     torch.set_num_threads(1)
@@ -59,7 +62,7 @@ def fixed_run(subtask: str, seed: int, steps: int, episodes: int) -> dict[str, A
     from robust_options.envs.core import FixedTaskAdversary
     from robust_options.eval.evaluate import evaluate
 
-    model = PAIRED(ENV_ID, seed=seed, fixed_task=[subtask] * 5)
+    model = PAIRED(ENV_ID, seed=seed, fixed_task=[subtask] * 5, learning_rate=learning_rate)
     started = time.perf_counter()
     model.learn(steps)
     wall = time.perf_counter() - started
@@ -101,9 +104,19 @@ def run_fixed(args: argparse.Namespace, argv: list[str]) -> None:
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         runs = [
             f.result()
-            for f in [pool.submit(fixed_run, s, seed, args.fixed_steps, args.eval_episodes) for s, seed in jobs]
+            for f in [
+                pool.submit(fixed_run, s, seed, args.fixed_steps, args.eval_episodes, args.learning_rate)
+                for s, seed in jobs
+            ]
         ]
-    result = dict(command=_command(argv), machine=_machine(), steps=args.fixed_steps, seeds=args.seeds, runs=runs)
+    result = dict(
+        command=_command(argv),
+        machine=_machine(),
+        steps=args.fixed_steps,
+        seeds=args.seeds,
+        learning_rate=args.learning_rate,
+        runs=runs,
+    )
     lines = [
         "# PAIRED with the adversary fixed to one subtask (Rooms)",
         "",
@@ -216,6 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--subtasks", nargs="+", default=["left", "right", "up"], choices=("left", "right", "up"))
     parser.add_argument("--name", help="stem of the results files (default: paired_fixed / baselines)")
     parser.add_argument("--eval-episodes", type=int, default=100)
+    parser.add_argument("--learning-rate", type=float, help="fixed: PPO's learning rate (default: PAIRED's for Rooms)")
     parser.add_argument("--algos", nargs="+", default=["maddpg", "paired"], choices=("maddpg", "paired"))
     parser.add_argument("--steps", type=int, default=50_000)
     parser.add_argument("--curve-points", type=int, default=5)

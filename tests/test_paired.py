@@ -134,8 +134,9 @@ def _rollout(subtasks: np.ndarray, seed: int = 0) -> dict[str, np.ndarray]:
     )
 
 
-def test_a_batch_of_one_subtask_leaves_the_others_weights_untouched():
-    model = PAIRED(RoomsEnv(), seed=0)
+@pytest.mark.parametrize("state_dependent_std", [True, False])
+def test_a_batch_of_one_subtask_leaves_the_others_weights_untouched(state_dependent_std):
+    model = PAIRED(RoomsEnv(), seed=0, state_dependent_std=state_dependent_std)
     agent = model.protagonist
     rng = np.random.default_rng(0)
     agent.update(_rollout(rng.integers(0, 3, size=256)), rng)  # every subtask: Adam moments now non-zero
@@ -169,6 +170,44 @@ def test_routing_evaluates_each_row_with_its_subtask():
         th.testing.assert_close(mean[row], single[0][0])
         th.testing.assert_close(value[row], single[2][0])
     assert (mean.abs() <= 2.0).all()  # bound * tanh
+
+
+@pytest.mark.parametrize("state_dependent_std", [True, False])
+def test_per_step_inference_is_forward_bit_for_bit(state_dependent_std):
+    network = PerSubtaskActorCritic(3, 2, spaces.Box(-1.0, 1.0, shape=(2,)), [64, 64], state_dependent_std)
+    features = th.rand(40, 2) * 2 - 1
+    subtask = th.arange(40) % 3
+    for row in range(40):
+        with th.no_grad():
+            expected = network(features[row : row + 1], subtask[row : row + 1])
+        with th.inference_mode():
+            got = network.forward_one(features[row : row + 1], int(subtask[row]))
+        for a, b in zip(got, expected, strict=True):
+            assert a.shape == b.shape and th.equal(a, b)
+
+
+def test_rooms_actors_have_one_learnt_log_std_per_subtask():
+    """On Rooms the log-std does not depend on the state (docs/baselines.md: why); elsewhere it does (the authors')."""
+    observations = th.tensor([[0.08, -0.67], [-0.5, 0.0], [0.3, 0.6]])
+    rooms = PAIRED("RobustRooms-v0", seed=0)
+    assert rooms.settings["state_dependent_std"] is False
+    network = rooms.protagonist.network
+    assert network.log_std is None and tuple(network.free_log_std.shape) == (3, 1, 2)
+    with th.no_grad():
+        network.free_log_std[1] = -1.0
+        _, std, _ = network(observations, th.tensor([0, 0, 0]))
+        assert th.equal(std, th.ones(3, 2))  # exp(0): SB3's initial std
+        _, std, _ = network(observations, th.tensor([1, 1, 1]))
+        th.testing.assert_close(std, th.full((3, 2), float(np.exp(-1.0))))
+    authors = PAIRED(RoomsEnv(), seed=0)  # no registered id: the common settings
+    assert authors.settings["state_dependent_std"] is True
+    with th.no_grad():
+        _, std, _ = authors.protagonist.network(observations, th.tensor([0, 0, 0]))
+    assert not th.equal(std[0], std[1])
+    # A model saved before the option existed had the authors' head, and loads with it.
+    data = {**rooms._save_data(), "seed": 0}
+    data["settings"] = {k: v for k, v in data["settings"].items() if k != "state_dependent_std"}
+    assert PAIRED._from_saved(data, None).protagonist.network.log_std is not None
 
 
 def test_rewards_are_shaped_as_the_authors():
@@ -240,6 +279,7 @@ def test_evaluate_scores_the_protagonist():
         (dict(net_arch=[]), "net_arch"),
         (dict(clip_range=0.0), "clip_range"),
         (dict(normalize_advantage="yes"), "normalize_advantage"),
+        (dict(state_dependent_std=1), "state_dependent_std"),
         (dict(fixed_task=["left", "down"]), "unknown subtask"),
         (dict(fixed_task=["left"], task_length=3), "fixed_task"),
         (dict(seed=2**32), "seed"),
@@ -289,8 +329,8 @@ def test_adversary_moves_towards_the_subtask_hard_for_the_protagonist():
         pytest.param(
             "left",
             marks=pytest.mark.xfail(
-                reason="measured 0.00 after 60k and 150k steps: PPO settles on crashing into the obstacle "
-                "(docs/baselines.md, PAIRED verification)",
+                reason="measured 0.26 after 60k steps (seed 0, lr 0.02): PPO falls into crashing at once, the "
+                "best policy that never completes under the authors' shaping (docs/baselines.md, PAIRED verification)",
                 strict=False,
             ),
         ),

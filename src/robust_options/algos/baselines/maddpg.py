@@ -224,6 +224,15 @@ def game_observations(observation: Mapping[str, Any], inner: spaces.Space, num_s
     """Rows ``concat(flattened observation, one_hot(subtask))`` for Dict observations (batch axis optional)."""
     subtask = np.asarray(observation["subtask"], dtype=np.int64)
     raw = np.asarray(observation["observation"])
+    if subtask.ndim == 0 and isinstance(inner, spaces.Box):
+        # One observation (every env step): the same row, built without the batch machinery.
+        index = int(subtask)
+        if not 0 <= index < num_subtasks:
+            raise ValueError(f"observation['subtask'] must lie in [0, {num_subtasks}), got {index}")
+        row = np.zeros(raw.size + num_subtasks, dtype=np.float32)
+        row[: raw.size] = raw.reshape(-1)
+        row[raw.size + index] = 1.0
+        return row
     if isinstance(inner, spaces.Discrete):
         flat = np.eye(inner.n, dtype=np.float32)[raw.astype(np.int64) - inner.start]
     else:
@@ -247,6 +256,24 @@ def mlp(in_features: int, hidden: Sequence[int], out_features: int) -> nn.Sequen
         width = size
     layers.append(nn.Linear(width, out_features))
     return nn.Sequential(*layers)
+
+
+def run_mlp(network: nn.Module, x: th.Tensor) -> th.Tensor:
+    """``network(x)`` for an :func:`mlp`, calling the layers' functions directly.
+
+    The same operations as the modules' (so the same numbers), without the per-module call overhead,
+    which on one observation per env step costs more than the arithmetic.
+    """
+    if not isinstance(network, nn.Sequential):
+        return network(x)
+    for layer in network:
+        if type(layer) is nn.Linear:
+            x = nn.functional.linear(x, layer.weight, layer.bias)
+        elif type(layer) is nn.ReLU:
+            x = th.relu(x)
+        else:
+            x = layer(x)
+    return x
 
 
 class AgentSpec:
@@ -509,7 +536,7 @@ class MADDPG(GameAlgorithm):
     ) -> tuple[th.Tensor, th.Tensor]:
         """``(critic input, env action)`` for a batch: squashed Gaussian (Box) or one-hot / index (Discrete)."""
         network = (self.actor_targets if target else self.actors)[agent.name]
-        output = network(observation)
+        output = run_mlp(network, observation)
         if agent.kind == "box":
             mean, log_std = agent.box_distribution(output)
             if deterministic:
@@ -627,7 +654,7 @@ class MADDPG(GameAlgorithm):
         stats: dict[str, float] = {}
         while self.num_timesteps < total_timesteps:
             flat, masks, critic_actions, env_actions = {}, {}, {}, {}
-            with th.no_grad():
+            with th.inference_mode():
                 for agent in self.agents:
                     flat[agent.name], masks[agent.name] = self._observation_and_mask(
                         agent, observations[agent.name], infos.get(agent.name)

@@ -56,13 +56,28 @@ __all__ = [
 # test/rooms/paired.py, test/f110_turn/paired.py). learning_rate: the paper's (the code used 1e-2 on
 # Rooms); shaping_bonus: the code's B of the reward shaping; policy_coef: the code's weight 10 of the
 # clipped surrogate.
+#
+# state_dependent_std: the authors' actors have a state-dependent log-std head. On Rooms it is off
+# (one learnt log-std per subtask, as SB3's PPO): with the head, PPO narrows the start states'
+# heading noise while the policy learns that crashing into the obstacle (-25) beats a time-out (-B =
+# -50), and never finds the `left` exit (0.00 after 150k steps); SB3's PPO on the same shaped
+# problem, and this PPO with a state-independent log-std, learn it (benchmarks/bench_ppo_check.py,
+# docs/baselines.md).
 PAIRED_HYPERPARAMETERS: dict[str, dict[str, Any]] = {
-    "RobustRooms-v0": dict(net_arch=[64, 64], learning_rate=0.02, vf_coef=0.5, shaping_bonus=50.0, task_length=5),
+    "RobustRooms-v0": dict(
+        net_arch=[64, 64],
+        learning_rate=0.02,
+        vf_coef=0.5,
+        shaping_bonus=50.0,
+        task_length=5,
+        state_dependent_std=False,
+    ),
     "RobustF110-v0": dict(net_arch=[128, 128], learning_rate=1e-3, vf_coef=0.05, shaping_bonus=100.0, task_length=25),
 }
 # Shared by every env (and the defaults on an env not in the table).
 COMMON_HYPERPARAMETERS: dict[str, Any] = dict(
     net_arch=[64, 64],
+    state_dependent_std=True,  # the authors' log-std head
     learning_rate=3e-4,
     vf_coef=0.5,
     shaping_bonus=None,  # None: the env's completion bonus
@@ -122,50 +137,89 @@ class StackedAdam(th.optim.Optimizer):
 
     @th.no_grad()
     def step(self, active: th.Tensor) -> None:  # type: ignore[override]
-        """One Adam step of the ``active`` subtasks' slices."""
+        """One Adam step of the ``active`` subtasks' slices.
+
+        The arithmetic is Adam's, element by element, with the inactive slices kept by ``where``;
+        it runs as multi-tensor (``torch._foreach_*``) operations over all parameters at once, since
+        the per-tensor calls on these small networks cost more than the arithmetic.
+        """
+        step_increment = active.float()
         for group in self.param_groups:
             beta1, beta2 = group["betas"]
-            for p in group["params"]:
-                if p.grad is None:
-                    continue
-                state = self.state[p]
-                if not state:
-                    state["step"] = th.zeros(p.shape[0])
-                    state["exp_avg"] = th.zeros_like(p)
-                    state["exp_avg_sq"] = th.zeros_like(p)
-                state["step"] += active.float()
-                shape = (-1,) + (1,) * (p.dim() - 1)
-                on = active.view(shape)
-                grad = p.grad
-                state["exp_avg"].copy_(th.where(on, beta1 * state["exp_avg"] + (1 - beta1) * grad, state["exp_avg"]))
-                state["exp_avg_sq"].copy_(
-                    th.where(on, beta2 * state["exp_avg_sq"] + (1 - beta2) * grad * grad, state["exp_avg_sq"])
-                )
-                steps = state["step"].clamp(min=1.0).view(shape)
-                m_hat = state["exp_avg"] / (1 - beta1**steps)
-                v_hat = state["exp_avg_sq"] / (1 - beta2**steps)
-                p.sub_(th.where(on, group["lr"] * m_hat / (v_hat.sqrt() + group["eps"]), th.zeros_like(p)))
+            params = [p for p in group["params"] if p.grad is not None]
+            if not params:
+                continue
+            for p in params:
+                if not self.state[p]:
+                    self.state[p].update(
+                        step=th.zeros(p.shape[0]), exp_avg=th.zeros_like(p), exp_avg_sq=th.zeros_like(p)
+                    )
+            states = [self.state[p] for p in params]
+            grads = [p.grad for p in params]
+            exp_avg = [state["exp_avg"] for state in states]
+            exp_avg_sq = [state["exp_avg_sq"] for state in states]
+            shapes = [(-1,) + (1,) * (p.dim() - 1) for p in params]
+            on = [active.view(shape) for shape in shapes]
+            th._foreach_add_([state["step"] for state in states], [step_increment] * len(states))
+            new_avg = th._foreach_add(th._foreach_mul(exp_avg, beta1), th._foreach_mul(grads, 1 - beta1))
+            new_avg_sq = th._foreach_add(
+                th._foreach_mul(exp_avg_sq, beta2), th._foreach_mul(th._foreach_mul(grads, 1 - beta2), grads)
+            )
+            for mask, old, new in zip(on + on, exp_avg + exp_avg_sq, new_avg + new_avg_sq, strict=True):
+                old.copy_(th.where(mask, new, old))
+            # Bias corrections per subtask, from each parameter's step count (shared by all in practice).
+            corrections: dict[tuple[float, ...], tuple[th.Tensor, th.Tensor]] = {}
+            first, second = [], []
+            for state, shape in zip(states, shapes, strict=True):
+                steps = state["step"].clamp(min=1.0)
+                key = tuple(steps.tolist())
+                if key not in corrections:
+                    corrections[key] = (1 - beta1**steps, 1 - beta2**steps)
+                first.append(corrections[key][0].view(shape))
+                second.append(corrections[key][1].view(shape))
+            m_hat = th._foreach_div(exp_avg, first)
+            v_hat = th._foreach_div(exp_avg_sq, second)
+            updates = th._foreach_div(
+                th._foreach_mul(m_hat, group["lr"]), th._foreach_add(th._foreach_sqrt(v_hat), group["eps"])
+            )
+            for p, mask, update in zip(params, on, updates, strict=True):
+                p.sub_(th.where(mask, update, th.zeros_like(p)))
 
 
 class PerSubtaskActorCritic(nn.Module):
     """One Gaussian actor and one value network per subtask, weights stacked over subtasks.
 
     The actor's mean is ``center + half_range * tanh(.)`` (the authors': ``bound * tanh``), its
-    log-std a state-dependent head clamped to ``[LOG_STD_MIN, LOG_STD_MAX]`` = [-20, 2]; samples are
-    not squashed (the env clips them into its box).
+    log-std a state-dependent head (``state_dependent_std``, the authors') or one learnt vector per
+    subtask (SB3's PPO; starting at 0), clamped to ``[LOG_STD_MIN, LOG_STD_MAX]`` = [-20, 2];
+    samples are not squashed (the env clips them into its box).
     """
 
     center: th.Tensor
     half_range: th.Tensor
 
-    def __init__(self, num_subtasks: int, features_dim: int, action_space: spaces.Box, hidden: Sequence[int]) -> None:
+    def __init__(
+        self,
+        num_subtasks: int,
+        features_dim: int,
+        action_space: spaces.Box,
+        hidden: Sequence[int],
+        state_dependent_std: bool = True,
+    ) -> None:
         super().__init__()
         self.num_subtasks = num_subtasks
         action_dim = int(np.prod(action_space.shape))
         self.latent = StackedMLP(num_subtasks, features_dim, list(hidden), None, nn.Tanh)
         width = self.latent.out_features
         self.mean = StackedLinear(num_subtasks, width, action_dim)
-        self.log_std = StackedLinear(num_subtasks, width, action_dim)
+        # Either a head on the latent or a (K, 1, A) parameter: the leading subtask axis lets
+        # StackedAdam step it per subtask like every stacked weight.
+        self.log_std: StackedLinear | None = None
+        self.free_log_std: nn.Parameter | None = None
+        if state_dependent_std:
+            self.log_std = StackedLinear(num_subtasks, width, action_dim)
+        else:
+            self.free_log_std = nn.Parameter(th.zeros(num_subtasks, 1, action_dim))
         self.value = StackedMLP(num_subtasks, features_dim, list(hidden), 1, nn.Tanh)
         low, high = action_space.low.reshape(-1), action_space.high.reshape(-1)
         self.register_buffer("center", th.as_tensor((high + low) / 2.0, dtype=th.float32))
@@ -177,9 +231,45 @@ class PerSubtaskActorCritic(nn.Module):
         rows = th.arange(len(subtask))
         latent = self.latent(stacked)
         mean = self.center + self.half_range * th.tanh(self.mean(latent))
-        log_std = self.log_std(latent).clamp(LOG_STD_MIN, LOG_STD_MAX)
+        if self.log_std is not None:
+            log_std = self.log_std(latent)
+        else:
+            assert self.free_log_std is not None  # built with one or the other
+            log_std = self.free_log_std.expand_as(mean)
+        log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
         value = self.value(stacked).squeeze(-1)
         return mean[subtask, rows], log_std[subtask, rows].exp(), value[subtask, rows]
+
+    def forward_one(self, features: th.Tensor, subtask: int) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """:meth:`forward` of one row ``features (1, d)`` in ``subtask``: ``(1, A), (1, A), (1,)``.
+
+        The rollouts' per-step inference. It runs the very tensor operations of :meth:`forward` on
+        the same shapes (so it gives the same numbers, bit for bit), without the module calls and
+        the advanced indexing, which cost more than the arithmetic on one row.
+        """
+        stacked = features.unsqueeze(0).expand(self.num_subtasks, *features.shape)
+        latent = _run_layers(self.latent.net, stacked)
+        mean = self.center + self.half_range * th.tanh(_run_layers([self.mean], latent))
+        if self.log_std is not None:
+            log_std = _run_layers([self.log_std], latent)
+        else:
+            assert self.free_log_std is not None  # built with one or the other
+            log_std = self.free_log_std.expand_as(mean)
+        log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        value = _run_layers(self.value.net, stacked).squeeze(-1)
+        return mean[subtask], log_std[subtask].exp(), value[subtask]
+
+
+def _run_layers(layers: Any, x: th.Tensor) -> th.Tensor:
+    """``layers`` (stacked linear layers and activations) applied in turn, as their modules would."""
+    for layer in layers:
+        if isinstance(layer, StackedLinear) and layer.compute_dtype is None:
+            x = th.baddbmm(layer.bias, x, layer.weight)  # StackedLinear.forward
+        elif isinstance(layer, nn.Tanh):
+            x = th.tanh(x)
+        else:
+            x = layer(x)
+    return x
 
 
 def _gaussian_log_prob(actions: th.Tensor, mean: th.Tensor, std: th.Tensor) -> th.Tensor:
@@ -200,8 +290,8 @@ class PPOAgent:
 
     def act(self, features: np.ndarray, subtask: int, generator: th.Generator) -> tuple[np.ndarray, float, float]:
         """A sampled action (unclipped), its log-probability and the value, for one observation."""
-        with th.no_grad():
-            mean, std, value = self.network(th.as_tensor(features)[None], th.as_tensor([subtask]))
+        with th.inference_mode():
+            mean, std, value = self.network.forward_one(th.as_tensor(features)[None], int(subtask))
             action = mean + std * th.randn(mean.shape, generator=generator)
             return action[0].numpy(), float(_gaussian_log_prob(action, mean, std)[0]), float(value[0])
 
@@ -319,12 +409,13 @@ def _flat_features(observation: Any, inner: spaces.Space) -> np.ndarray:
 class PAIRED(GameAlgorithm):
     """PAIRED with per-subtask PPO agents and a logit-table adversary; see the module docstring.
 
-    ``net_arch``, ``learning_rate``, ``vf_coef`` and ``shaping_bonus``: ``None`` takes the paper's
-    value for the env (:data:`PAIRED_HYPERPARAMETERS`); ``shaping_bonus`` ``None`` there: the env's
-    bonus. ``n_steps``, ``batch_size``, ``n_epochs``, ``clip_range``, ``gamma``, ``gae_lambda``,
-    ``normalize_advantage``, ``ent_coef``, ``policy_coef`` and ``max_grad_norm`` are PPO's (per
-    agent and iteration: ``n_steps`` env steps); ``adversary_learning_rate``,
-    ``adversary_batch_size`` and ``adversary_updates`` the REINFORCE adversary's.
+    ``net_arch``, ``state_dependent_std``, ``learning_rate``, ``vf_coef`` and ``shaping_bonus``:
+    ``None`` takes the value for the env (:data:`PAIRED_HYPERPARAMETERS`: the paper's, and on Rooms
+    a state-independent log-std); ``shaping_bonus`` ``None`` there: the env's bonus. ``n_steps``,
+    ``batch_size``, ``n_epochs``, ``clip_range``, ``gamma``, ``gae_lambda``, ``normalize_advantage``,
+    ``ent_coef``, ``policy_coef`` and ``max_grad_norm`` are PPO's (per agent and iteration:
+    ``n_steps`` env steps); ``adversary_learning_rate``, ``adversary_batch_size`` and
+    ``adversary_updates`` the REINFORCE adversary's.
 
     Args:
         env: a multi-task env with a Box action space (instance or registered id).
@@ -340,6 +431,7 @@ class PAIRED(GameAlgorithm):
         *,
         task_length: int | None = None,
         net_arch: Sequence[int] | None = None,
+        state_dependent_std: bool | None = None,
         learning_rate: float | None = None,
         vf_coef: float | None = None,
         shaping_bonus: float | None = None,
@@ -393,6 +485,7 @@ class PAIRED(GameAlgorithm):
         given: dict[str, Any] = dict(
             task_length=task_length,
             net_arch=net_arch,
+            state_dependent_std=state_dependent_std,
             learning_rate=learning_rate,
             vf_coef=vf_coef,
             shaping_bonus=shaping_bonus,
@@ -425,8 +518,10 @@ class PAIRED(GameAlgorithm):
             s[key] = check_number(s[key], key, low=0.0)
         s["gamma"] = check_number(s["gamma"], "gamma", low=0.0, high=1.0, low_open=True, high_open=True)
         s["gae_lambda"] = check_number(s["gae_lambda"], "gae_lambda", low=0.0, high=1.0)
-        if not isinstance(s["normalize_advantage"], (bool, np.bool_)):
-            raise ValueError(f"normalize_advantage must be a bool, got {s['normalize_advantage']!r}")
+        for key in ("normalize_advantage", "state_dependent_std"):
+            if not isinstance(s[key], (bool, np.bool_)):
+                raise ValueError(f"{key} must be a bool, got {s[key]!r}")
+            s[key] = bool(s[key])
         arch = s["net_arch"]
         if (
             not isinstance(arch, (list, tuple))
@@ -447,8 +542,10 @@ class PAIRED(GameAlgorithm):
             if isinstance(self.inner_space, spaces.Discrete)
             else int(np.prod(self.inner_space.shape))
         )
-        self.protagonist = PPOAgent(PerSubtaskActorCritic(k, features_dim, action_space, s["net_arch"]), s)
-        self.antagonist = PPOAgent(PerSubtaskActorCritic(k, features_dim, action_space, s["net_arch"]), s)
+        self.protagonist, self.antagonist = (
+            PPOAgent(PerSubtaskActorCritic(k, features_dim, action_space, s["net_arch"], s["state_dependent_std"]), s)
+            for _ in range(2)
+        )
         self.adversary = TaskAdversary(s["task_length"], successors, s["adversary_learning_rate"])
         self._pending_tasks: list[tuple[int, ...]] = []
         self._pending_regrets: list[float] = []
@@ -624,6 +721,8 @@ class PAIRED(GameAlgorithm):
 
     @classmethod
     def _from_saved(cls, data: dict[str, Any], env: Any) -> PAIRED:
+        # Models saved before the option had the authors' log-std head.
+        data["settings"] = {"state_dependent_std": True, **data["settings"]}
         model = cls(
             env,
             seed=data["seed"],
