@@ -69,3 +69,11 @@ def test_layer_sizes():
         check.layer_sizes([64, 0], "net_arch")
     with pytest.raises(TypeError, match="got 64 of type int"):
         check.layer_sizes(64, "net_arch")
+
+
+def test_boolean_takes_python_and_numpy_bools_only():
+    assert check.boolean(np.bool_(True), "normalize_advantage") is True
+    assert check.boolean(False, "state_dependent_std") is False
+    for wrong in (1, 0.0, "yes", None):
+        with pytest.raises(TypeError, match=r"state_dependent_std must be a bool, got"):
+            check.boolean(wrong, "state_dependent_std")

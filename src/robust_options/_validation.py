@@ -51,6 +51,13 @@ def _is_integer(value: Any) -> bool:
     return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
 
+def boolean(value: Any, name: str) -> bool:
+    """``value`` as a ``bool`` if it is one (Python or numpy), else ``ArgumentTypeError`` (no 0/1, no strings)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise _wrong_type(value, name, "a bool")
+    return bool(value)
+
+
 def integer(value: Any, name: str, *, rule: str = "an integer") -> int:
     """``value`` as an ``int`` if it is an integer (Python or numpy, not a bool), else ``ArgumentTypeError``."""
     if not _is_integer(value):
