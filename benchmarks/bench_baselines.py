@@ -184,6 +184,15 @@ def rooms_run(
     return dict(algo=algo, seed=seed, steps=model.num_timesteps, wall_time_s=wall, final=final, curve=curve.rows)
 
 
+def _merge_runs(previous: Path, runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``runs`` after the runs of ``previous`` (a results JSON) that they do not replace (same method and seed)."""
+    if not previous.is_file():
+        return runs
+    new = {(run["algo"], run["seed"]) for run in runs}
+    kept = [run for run in json.loads(previous.read_text())["runs"] if (run["algo"], run["seed"]) not in new]
+    return sorted(kept + runs, key=lambda run: (run["algo"], run["seed"]))
+
+
 def run_rooms(args: argparse.Namespace, argv: list[str]) -> None:
     jobs = [(algo, seed) for algo in args.algos for seed in args.seeds]
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
@@ -191,28 +200,38 @@ def run_rooms(args: argparse.Namespace, argv: list[str]) -> None:
             pool.submit(rooms_run, a, s, args.steps, args.curve_points, args.mcts_simulations, args.exhaustive_episodes)
             for a, s in jobs
         ]
-        runs = [f.result() for f in futures]
-    result = dict(command=_command(argv), machine=_machine(), steps=args.steps, seeds=args.seeds, runs=runs)
+        runs = [f.result() | {"command": _command(argv), "machine": _machine()} for f in futures]
+    out = args.out_dir / (args.name or "baselines")
+    if args.merge:
+        runs = _merge_runs(out.with_suffix(".json"), runs)
+    write_rooms_report(out, runs)
+
+
+def write_rooms_report(out: Path, runs: list[dict[str, Any]]) -> None:
+    """``out.{json,md}``: the table, the learning curves and each run's command."""
     lines = [
         "# MADDPG and PAIRED on Rooms (tasks of length 5)",
         "",
-        f"Command: `{result['command']}`; {result['machine']}. {args.steps} env steps per run, "
-        f"seeds {args.seeds}. P(complete task) / mean subtasks completed, deterministic options.",
+        "P(complete task) / mean subtasks completed, deterministic options. Each run's command is listed "
+        "below the table (`--merge` adds runs to an earlier results file).",
         "",
-        "| method | seed | random | MCTS | exhaustive (worst task) | wall (s) |",
-        "|---|---|---|---|---|---|",
+        "| method | seed | env steps | random | MCTS | exhaustive (worst task) | wall (s) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for run in runs:
         cells = " | ".join(
             f"{run['final'][n]['success_rate']:.2f} / {run['final'][n]['mean_subtasks_completed']:.2f}"
             for n in ("random", "mcts", "exhaustive")
         )
-        lines.append(f"| {run['algo']} | {run['seed']} | {cells} | {run['wall_time_s']:.0f} |")
+        lines.append(f"| {run['algo']} | {run['seed']} | {run['steps']:,} | {cells} | {run['wall_time_s']:.0f} |")
     lines += ["", "Learning curves (random adversary, P(complete task) at each evaluation):", ""]
     for run in runs:
         points = ", ".join(f"{row['timesteps']}: {row['random_success_rate']:.2f}" for row in run["curve"])
         lines.append(f"- {run['algo']} seed {run['seed']}: {points}")
-    _write(args.out_dir / (args.name or "baselines"), result, lines)
+    lines += ["", "Commands (machine):", ""]
+    for command in dict.fromkeys((run["command"], run["machine"]) for run in runs):
+        lines.append(f"- `{command[0]}` ({command[1]})")
+    _write(out, dict(runs=runs), lines)
     print("\n".join(lines))
 
 
@@ -237,6 +256,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--exhaustive-episodes", type=int, default=20)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help="tiny budgets, for a smoke run")
+    parser.add_argument(
+        "--merge", action="store_true", help="rooms: keep the results file's other runs (other methods or seeds)"
+    )
     parser.add_argument("--out-dir", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     if args.quick:
