@@ -40,19 +40,27 @@ ENV_ID = "RobustRooms-v0"
 def _write(out: Path, result: dict[str, Any], lines: list[str]) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     for suffix, text in ((".json", json.dumps(result, indent=2) + "\n"), (".md", "\n".join(lines) + "\n")):
-        temporary = out.with_suffix(suffix + ".tmp")
+        # Not with_suffix: a --name such as "lr0.003" would lose everything after its first dot.
+        temporary = out.parent / f"{out.name}{suffix}.tmp"
         temporary.write_text(text)
-        os.replace(temporary, out.with_suffix(suffix))
+        os.replace(temporary, out.parent / f"{out.name}{suffix}")
 
 
 def _machine() -> str:
     return f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs (shared with other jobs)"
 
 
-def fixed_run(subtask: str, seed: int, steps: int, episodes: int, learning_rate: float | None = None) -> dict[str, Any]:
+def fixed_run(
+    subtask: str,
+    seed: int,
+    steps: int,
+    episodes: int,
+    learning_rate: float | None = None,
+    timeout_penalty: float | None = None,
+) -> dict[str, Any]:
     """One PAIRED run pinned to ``[subtask] * 5``, scored on ``[subtask]`` and ``[subtask] * 5``.
 
-    ``learning_rate`` ``None``: PAIRED's setting for Rooms.
+    ``learning_rate`` and ``timeout_penalty`` ``None``: PAIRED's settings for Rooms.
     """
     import torch
 
@@ -62,7 +70,9 @@ def fixed_run(subtask: str, seed: int, steps: int, episodes: int, learning_rate:
     from robust_options.envs.core import FixedTaskAdversary
     from robust_options.eval.evaluate import evaluate
 
-    model = PAIRED(ENV_ID, seed=seed, fixed_task=[subtask] * 5, learning_rate=learning_rate)
+    model = PAIRED(
+        ENV_ID, seed=seed, fixed_task=[subtask] * 5, learning_rate=learning_rate, timeout_penalty=timeout_penalty
+    )
     started = time.perf_counter()
     model.learn(steps)
     wall = time.perf_counter() - started
@@ -105,7 +115,9 @@ def run_fixed(args: argparse.Namespace, argv: list[str]) -> None:
         runs = [
             f.result()
             for f in [
-                pool.submit(fixed_run, s, seed, args.fixed_steps, args.eval_episodes, args.learning_rate)
+                pool.submit(
+                    fixed_run, s, seed, args.fixed_steps, args.eval_episodes, args.learning_rate, args.timeout_penalty
+                )
                 for s, seed in jobs
             ]
         ]
@@ -115,6 +127,7 @@ def run_fixed(args: argparse.Namespace, argv: list[str]) -> None:
         steps=args.fixed_steps,
         seeds=args.seeds,
         learning_rate=args.learning_rate,
+        timeout_penalty=args.timeout_penalty,
         runs=runs,
     )
     lines = [
@@ -203,7 +216,7 @@ def run_rooms(args: argparse.Namespace, argv: list[str]) -> None:
         runs = [f.result() | {"command": _command(argv), "machine": _machine()} for f in futures]
     out = args.out_dir / (args.name or "baselines")
     if args.merge:
-        runs = _merge_runs(out.with_suffix(".json"), runs)
+        runs = _merge_runs(out.parent / f"{out.name}.json", runs)
     write_rooms_report(out, runs)
 
 
@@ -249,6 +262,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--name", help="stem of the results files (default: paired_fixed / baselines)")
     parser.add_argument("--eval-episodes", type=int, default=100)
     parser.add_argument("--learning-rate", type=float, help="fixed: PPO's learning rate (default: PAIRED's for Rooms)")
+    parser.add_argument(
+        "--timeout-penalty",
+        type=float,
+        help="fixed: subtracted at a time-out (default: PAIRED's, the authors' -B)",
+    )
     parser.add_argument("--algos", nargs="+", default=["maddpg", "paired"], choices=("maddpg", "paired"))
     parser.add_argument("--steps", type=int, default=50_000)
     parser.add_argument("--curve-points", type=int, default=5)

@@ -153,6 +153,9 @@ def report(args: argparse.Namespace) -> dict[str, Any]:
             "evaluations": rows,
             "target_reached": reached,
             "hyperparameters": run_json.get("hyperparameters"),
+            # The training command (the report may come from a --report-only call).
+            "command": " ".join(["python", *run_json["command"]]) if run_json.get("command") else None,
+            "resumed": run_json.get("resumed", []),
         }
     result = {
         "benchmark": f"ROSAC on RobustF110-v0: success vs random and MCTS ({args.mcts_simulations} simulations), "
@@ -181,12 +184,16 @@ def report(args: argparse.Namespace) -> dict[str, Any]:
             )
     lines.append("")
     for seed, run in runs.items():
+        if run["command"]:
+            resumed = f", resumed {len(run['resumed'])} time(s)" if run["resumed"] else ""
+            lines.append(f"- seed {seed} trained by `{run['command']}`{resumed}.")
+    for seed, run in runs.items():
         reached = run["target_reached"]
         text = f"at {reached['steps']:,} steps, {reached['wall_time_h']} h" if reached else "not reached"
         lines.append(f"- seed {seed} ({run['status']}): target {text}.")
     times = [r["target_reached"]["wall_time_h"] for r in runs.values() if r["target_reached"]]
     if times:
-        lines.append(f"- median time to the target over seeds that reached it: {statistics.median(times)} h")
+        lines.append(f"- median time to the target over seeds that reached it: {statistics.median(times):.2f} h")
     results.mkdir(parents=True, exist_ok=True)
     if runs:
         plot_learning_curves(

@@ -2,12 +2,16 @@
 
 Both learners see the same problem: ``RobustRooms-v0`` pinned to the task ``[s] * 5`` (as PAIRED's
 ``fixed`` check), the authors' reward shaping (keyshor/rosac ``hybrid_gym/rl/ppo/multi_agent.py``:
-``+2B`` per completion in place of the env's bonus, ``-B`` at a time-out, B = 50) and time-outs
+``+2B`` per completion in place of the env's bonus, ``-B`` at a time-out, B = 50, PAIRED's
+``shaping_bonus`` and ``timeout_penalty``) and time-outs
 treated as failures (no bootstrap). SB3 sees the position only (one subtask, one network).
 
-* ``sb3``: SB3 ``PPO`` with the issue's hyperparameters (n_steps 512, batch 128, 4 epochs, clip 0.1,
-  value clip 0.1, GAE 0.99/0.95, normalised advantages, vf 0.5, ent 0.005, max_grad_norm 0.5,
-  2 x 64 tanh, ``--lr``); its log-std is state-independent (SB3's), ``--log-std-init`` sets it.
+* ``sb3``: SB3 ``PPO`` with PAIRED's own settings for Rooms, read from its table
+  (:data:`~robust_options.algos.baselines.paired.PAIRED_HYPERPARAMETERS` over
+  ``COMMON_HYPERPARAMETERS``: n_steps, batch, epochs, clip (also on the value, as PAIRED's loss),
+  GAE, normalised advantages, vf and entropy weights, gradient clip, tanh ``net_arch``), so the two
+  cannot drift apart; ``--lr`` overrides the learning rate. SB3 has no ``policy_coef`` (its
+  surrogate weighs 1). Its log-std is state-independent (SB3's), ``--log-std-init`` sets it.
 * ``ours``: PAIRED's protagonist alone (``PAIRED.collect`` + ``PPOAgent.update``, no antagonist),
   so ``--steps`` counts the same env steps for both; ``--state-dependent-std yes`` gives it the
   authors' log-std head, ``--policy-coef`` and ``--small-head`` the probes of docs/baselines.md.
@@ -30,7 +34,16 @@ from typing import Any
 import gymnasium as gym
 
 ENV_ID = "RobustRooms-v0"
-BONUS = 50.0
+
+
+def paired_settings() -> dict[str, Any]:
+    """PAIRED's hyperparameters on Rooms: its per-env table over the shared defaults."""
+    from robust_options.algos.baselines.paired import COMMON_HYPERPARAMETERS, PAIRED_HYPERPARAMETERS
+
+    settings = {**COMMON_HYPERPARAMETERS, **PAIRED_HYPERPARAMETERS[ENV_ID]}
+    if settings["timeout_penalty"] is None:
+        settings["timeout_penalty"] = settings["shaping_bonus"]
+    return settings
 
 
 class ShapedSubtask(gym.Wrapper):
@@ -38,6 +51,8 @@ class ShapedSubtask(gym.Wrapper):
 
     def __init__(self, env: gym.Env, subtask: str, length: int = 5) -> None:
         super().__init__(env)
+        settings = paired_settings()
+        self.bonus, self.timeout_penalty = float(settings["shaping_bonus"]), float(settings["timeout_penalty"])
         self.task = [subtask] * length
         self.observation_space = env.observation_space["observation"]  # type: ignore[index]
         self.env_bonus = float(env.unwrapped.completion_bonus)  # type: ignore[attr-defined]
@@ -54,10 +69,10 @@ class ShapedSubtask(gym.Wrapper):
         """One step with the shaping; truncation becomes termination (the authors' done)."""
         observation, reward, terminated, truncated, info = self.env.step(action)
         if info.get("subtask_completed"):
-            reward += 2.0 * BONUS - self.env_bonus
+            reward += 2.0 * self.bonus - self.env_bonus
             self.completions += 1
         if truncated and not terminated:
-            reward -= BONUS
+            reward -= self.timeout_penalty
         if terminated or truncated:
             self.episodes += 1
         return observation["observation"], float(reward), bool(terminated or truncated), False, info
@@ -77,6 +92,21 @@ def completion_rate(act, subtask: str, episodes: int, seed: int) -> float:
                 done_ok += bool(info.get("is_success"))
                 break
     return done_ok / episodes
+
+
+# PAIRED settings SB3's PPO takes under the same name and meaning.
+SB3_SHARED = (
+    "n_steps",
+    "batch_size",
+    "n_epochs",
+    "gamma",
+    "gae_lambda",
+    "clip_range",
+    "normalize_advantage",
+    "ent_coef",
+    "vf_coef",
+    "max_grad_norm",
+)
 
 
 def run_sb3(args: argparse.Namespace) -> float:
@@ -103,22 +133,14 @@ def run_sb3(args: argparse.Namespace) -> float:
                 self.next += args.steps // 10
             return True
 
+    s = paired_settings()
     model = PPO(
         "MlpPolicy",
         env,
         learning_rate=args.lr,
-        n_steps=512,
-        batch_size=128,
-        n_epochs=4,
-        gamma=0.99,
-        gae_lambda=0.95,
-        clip_range=0.1,
-        clip_range_vf=0.1,
-        normalize_advantage=True,
-        ent_coef=0.005,
-        vf_coef=0.5,
-        max_grad_norm=0.5,
-        policy_kwargs=dict(net_arch=[64, 64], activation_fn=torch.nn.Tanh, log_std_init=args.log_std_init),
+        **{key: s[key] for key in SB3_SHARED},
+        clip_range_vf=s["clip_range"],
+        policy_kwargs=dict(net_arch=list(s["net_arch"]), activation_fn=torch.nn.Tanh, log_std_init=args.log_std_init),
         seed=args.seed,
         device="cpu",
     )
@@ -177,9 +199,9 @@ def main() -> None:
     parser.add_argument("--subtask", default="left", choices=("left", "right", "up"))
     parser.add_argument("--steps", type=int, default=75_000)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--lr", type=float, default=1e-2)
+    parser.add_argument("--lr", type=float, help="learning rate (default: PAIRED's for Rooms)")
     parser.add_argument("--log-std-init", type=float, default=0.0, help="sb3: the initial log-std")
-    parser.add_argument("--policy-coef", type=float, default=10.0, help="ours: weight of the clipped surrogate")
+    parser.add_argument("--policy-coef", type=float, help="ours: weight of the clipped surrogate (default: PAIRED's)")
     parser.add_argument("--small-head", action="store_true", help="ours: near-zero action-head start (SB3's)")
     parser.add_argument(
         "--state-dependent-std",
@@ -188,6 +210,8 @@ def main() -> None:
     )
     parser.add_argument("--eval-episodes", type=int, default=100)
     args = parser.parse_args()
+    if args.lr is None:
+        args.lr = paired_settings()["learning_rate"]
     started = time.perf_counter()
     rate = run_sb3(args) if args.learner == "sb3" else run_ours(args)
     print(

@@ -139,7 +139,7 @@ def test_adversary_softmax_is_masked_to_allowed_subtasks():
     buffer = model.replay_buffer.arrays
     size = model.replay_buffer.size
     chosen = buffer[f"{ADVERSARY}/action"][:size].argmax(1)
-    current = buffer[f"{ADVERSARY}/obs"][:size, 2:].argmax(1)
+    current = buffer[f"{OPTIONS}/obs"][:size, 2:].argmax(1)  # the one copy of both players' observation
     assert np.all(chosen != current)
     np.testing.assert_array_equal(buffer[f"{ADVERSARY}/mask"][:size], NO_REPEAT[current].astype(np.float32))
 
@@ -203,6 +203,31 @@ def test_same_seed_same_result_and_save_load(tmp_path):
     resumed = MADDPG.load(tmp_path / "maddpg.zip", env=RoomsEnv())
     state = {k: v.clone() for k, v in first.actors.state_dict().items()}
     assert all(th.equal(state[k], v) for k, v in resumed.actors.state_dict().items())
+
+
+def test_game_observation_is_stored_once_and_trains_as_two_copies():
+    from robust_options.algos.baselines.maddpg import _ReplayBuffer
+
+    kwargs = dict(learning_starts=200, batch_size=64, train_freq=50, net_arch=[16, 16])
+    shared = MADDPG(RoomsEnv(), seed=3, **kwargs)
+    buffer = shared.replay_buffer
+    assert set(buffer.aliases) == {f"{ADVERSARY}/obs", f"{ADVERSARY}/next_obs"}
+    copies = MADDPG(RoomsEnv(), seed=3, **kwargs)
+    copies.replay_buffer = _ReplayBuffer(buffer.capacity, copies.agents)
+    assert not copies.replay_buffer.aliases
+    observation_bytes = {
+        name: sum(a.nbytes for key, a in model.replay_buffer.arrays.items() if key.endswith("obs"))
+        for name, model in (("shared", shared), ("copies", copies))
+    }
+    assert observation_bytes["shared"] * 2 == observation_bytes["copies"]
+    shared.learn(600)
+    copies.learn(600)
+    for networks in ("actors", "critics"):
+        for a, b in zip(getattr(shared, networks).parameters(), getattr(copies, networks).parameters(), strict=True):
+            assert th.equal(a, b)
+    batch = buffer.sample(8, np.random.default_rng(0))
+    assert th.equal(batch[f"{OPTIONS}/obs"], batch[f"{ADVERSARY}/obs"])
+    assert th.equal(batch[f"{OPTIONS}/next_obs"], batch[f"{ADVERSARY}/next_obs"])
 
 
 def test_evaluate_scores_the_options():

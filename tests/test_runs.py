@@ -342,3 +342,45 @@ def test_resume_may_raise_steps_keeping_the_run_s_default_frequencies(tmp_path):
     run = train_run(config(tmp_path / "r", steps=140, **defaults), resume=True, log=None)
     assert run["num_timesteps"] == 140 and run["eval"]["freq"] == 5 and run["checkpoint_freq"] == 10
     assert [int(r["timesteps"]) for r in eval_rows(tmp_path / "r")] == list(range(5, 141, 5))
+
+
+GAME_TINY = {
+    "maddpg": dict(learning_starts=100, batch_size=16, train_freq=10, net_arch=[16, 16], buffer_size=2000),
+    "paired": dict(n_steps=64, batch_size=32, net_arch=[8, 8]),
+}
+
+
+def game_state(out: Path, algo: str) -> dict[str, torch.Tensor]:
+    model = get_algorithm(algo).load(str(out / "model.zip"))
+    return {f"{name}.{key}": value for name, module in model._modules().items() for key, value in _tensors(module)}
+
+
+def _tensors(module):
+    state = module.state_dict()
+    if "state" in state:  # an optimizer: its moments, step by step
+        return [(f"{i}.{k}", v) for i, s in state["state"].items() for k, v in s.items() if torch.is_tensor(v)]
+    return list(state.items())
+
+
+@pytest.mark.parametrize("algo", ["maddpg", "paired"])
+def test_the_game_baselines_train_in_run_folders_and_resume_exactly(tmp_path, algo):
+    """MADDPG checkpoints between episodes and PAIRED between iterations, so a resumed run is the
+    uninterrupted one, weights, optimizers, replay buffer and evaluations alike."""
+    settings = dict(hyperparameters=dict(GAME_TINY[algo]), eval_freq=128, checkpoint_freq=256)
+    reference = train_run(config(tmp_path / "a", algo, steps=640, **settings), log=None)
+    assert reference["status"] == "finished" and (tmp_path / "a" / "model.zip").is_file()
+    with pytest.raises(KeyboardInterrupt):
+        train_run(
+            config(tmp_path / "b", algo, steps=640, **settings),
+            callbacks=[InterruptAt(450 if algo == "maddpg" else 384)],
+            log=None,
+        )
+    run = json.loads((tmp_path / "b" / "run.json").read_text())
+    assert run["status"] == "interrupted" and 256 <= run["latest_checkpoint"] < 450
+    if algo == "maddpg":
+        assert (tmp_path / "b" / "checkpoints" / f"model_replay_buffer_{run['latest_checkpoint']}_steps.pkl").is_file()
+    resumed = train_run(config(tmp_path / "b", algo, steps=640, **settings), resume=True, log=None)
+    assert resumed["status"] == "finished" and resumed["resumed"][0]["exact"] is True
+    assert eval_rows(tmp_path / "b") == eval_rows(tmp_path / "a")
+    a, b = game_state(tmp_path / "a", algo), game_state(tmp_path / "b", algo)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

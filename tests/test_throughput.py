@@ -109,6 +109,24 @@ def test_bf16_robust_target_stays_within_tolerance_of_fp32():
     assert difference > 0  # bf16 was really used
 
 
+def test_bf16_first_layers_multiply_by_the_current_weights_after_every_update():
+    """Fused Adam and SB3's polyak_update write the weights without bumping their version counters,
+    which the bfloat16 casts are keyed on; the casts must follow every update all the same (they
+    once stayed at the initial weights, and bf16 ROSAC never learnt F1/10th)."""
+    model = f110_model("bf16", batch_size=16, buffer_size=1_000, policy_kwargs=dict(net_arch=[16, 16]))
+    initial = [layer.weight.detach().clone() for layer in model.policy.first_layers()]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.learn(200)  # 50 gradient steps
+    model.policy.set_training_mode(True)
+    layers = model.policy.first_layers()
+    assert len(layers) == 3 and all(layer.compute_dtype == th.bfloat16 for layer in layers)
+    for layer, start in zip(layers, initial, strict=True):
+        assert not th.equal(layer.weight, start)  # actor, critics and targets all moved
+        th.testing.assert_close(layer.compute_weight(), layer.weight.detach().to(th.bfloat16), rtol=0, atol=0)
+    model.policy.set_training_mode(False)
+
+
 def test_bf16_trained_model_saves_and_loads_with_identical_predictions(tmp_path):
     model = small_rosac(precision="bf16")
     with warnings.catch_warnings():

@@ -556,7 +556,8 @@ def _checkpoint_callback(**kwargs: Any):
                 self._resumable_point()
 
         def _on_step(self) -> bool:
-            if not self._off_policy:
+            # Off-policy SB3 models resume exactly at a rollout's start; MADDPG and PAIRED say when.
+            if not self._off_policy and getattr(self.model, "at_resumable_point", True):
                 self._resumable_point()
             return True
 
@@ -727,7 +728,7 @@ def train_run(
                 raise RunFolderError(f"resume: the checkpoint at {steps} steps in {out} lacks its replay buffer")
             if state.get("envs") is not None:
                 model.get_env().envs = pickle.loads(state["envs"])
-            else:
+            elif not getattr(model, "saves_all_training_state", False):
                 message = (
                     f"resume: {spec.name} continues from the checkpoint at {steps} steps, but not exactly as an "
                     "uninterrupted run would: its per-subtask SAC learners (their replay buffers and optimizers) "

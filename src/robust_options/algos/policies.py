@@ -36,6 +36,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_flattened_obs_dim, preprocess_obs
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
+from torch.autograd.graph import increment_version
 
 from robust_options._validation import layer_sizes, positive_int
 
@@ -95,6 +96,16 @@ class StackedLinear(nn.Module):
 
     def extra_repr(self) -> str:
         return f"stacks={self.stacks}, in_features={self.in_features}, out_features={self.out_features}"
+
+
+def _mark_parameters_changed(optimizer: th.optim.Optimizer, args: Any, kwargs: Any) -> None:
+    """Bump the version counter of every parameter ``optimizer`` has just stepped.
+
+    Fused Adam writes the parameters in one kernel that leaves their version counters alone, and
+    :meth:`StackedLinear.compute_weight` reads the counter to know when its bfloat16 copy is stale:
+    without this, bf16 training multiplied by the initial first-layer weights forever.
+    """
+    increment_version([p for group in optimizer.param_groups for p in group["params"]])
 
 
 class _WideLinear(th.autograd.Function):
@@ -391,6 +402,8 @@ class MultiTaskPolicy(BasePolicy):
         make_optimizer: Callable[..., th.optim.Optimizer] = self.optimizer_class
         self.actor.optimizer = make_optimizer(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
         self.critic.optimizer = make_optimizer(self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        for optimizer in (self.actor.optimizer, self.critic.optimizer):
+            optimizer.register_step_post_hook(_mark_parameters_changed)
         self.set_training_mode(False)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:

@@ -51,6 +51,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
+from torch.autograd.graph import increment_version
 
 from robust_options._validation import check_saved_model, discount, entropy_coefficient, positive_int, probability
 from robust_options._validation import target_entropy as check_target_entropy
@@ -485,6 +486,9 @@ class ROSAC(OffPolicyAlgorithm):
 
             if gradient_step % self.target_update_interval == 0:
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                # SB3's polyak_update writes through .data, which leaves the version counters that
+                # the target's bfloat16 weight casts are keyed on unchanged.
+                increment_version(list(self.critic_target.parameters()))
 
         self._n_updates += gradient_steps
         if gradient_steps:

@@ -9,6 +9,7 @@ data without an env (:meth:`_from_saved`).
 from __future__ import annotations
 
 import abc
+import io
 import os
 import pathlib
 import tempfile
@@ -54,6 +55,11 @@ class GameAlgorithm(abc.ABC):
     ``learn`` and ``callback.on_step()`` once per env step.
     """
 
+    #: The saved zip (with MADDPG's replay buffer file) holds every piece of training state, and
+    #: ``learn`` starts each env afresh from the saved generators: a run resumed from a checkpoint
+    #: taken :attr:`at_resumable_point` goes on exactly as the uninterrupted one (the run layer asks).
+    saves_all_training_state = True
+
     def __init__(self, *, seed: int | None, verbose: int, device: str | th.device) -> None:
         self.seed = check_seed(seed)
         self.verbose = positive_int(verbose, "verbose", minimum=0)
@@ -73,6 +79,10 @@ class GameAlgorithm(abc.ABC):
         if self._logger is None:
             self._logger = configure_logger(self.verbose, None, type(self).__name__, True)
         return self._logger
+
+    def set_logger(self, logger: Any) -> None:
+        """Record to ``logger`` (an SB3 ``Logger``) from now on, as SB3's ``set_logger``."""
+        self._logger = logger
 
     def get_env(self) -> Any:
         """The training env as SB3 callbacks see it (``training_env``: one env, ``num_envs == 1``), or ``None``."""
@@ -119,12 +129,18 @@ class GameAlgorithm(abc.ABC):
     def _from_saved(cls, data: dict[str, Any], env: Any) -> GameAlgorithm:
         """A model built from :meth:`_save_data`'s output (weights not yet loaded)."""
 
-    def save(self, path: str | pathlib.Path) -> None:
-        """Write the model to ``path`` (``.zip`` appended if missing), atomically."""
-        path = pathlib.Path(path)
-        if path.suffix != ".zip":
-            path = path.with_name(path.name + ".zip")
-        path.parent.mkdir(parents=True, exist_ok=True)
+    @property
+    def at_resumable_point(self) -> bool:
+        """Whether a checkpoint written now resumes exactly as an uninterrupted ``learn`` goes on.
+
+        The run layer (:mod:`robust_options.runs`) checkpoints only at such points. True here; a
+        subclass whose loop holds state that is not saved (an episode under way) says when it is.
+        """
+        return True
+
+    def save(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """Write the model to ``path``: a file path (``.zip`` appended if missing; written atomically) or,
+        as SB3's ``save``, an open binary file."""
         data = {
             **self._save_data(),
             "seed": self.seed,
@@ -133,6 +149,13 @@ class GameAlgorithm(abc.ABC):
         }
         params: dict[str, Any] = {name: module.state_dict() for name, module in self._modules().items()}
         params["generator"] = {"state": self.generator.get_state()}
+        if isinstance(path, io.IOBase):
+            save_to_zip_file(path, data=data, params=params)
+            return
+        path = pathlib.Path(path)
+        if path.suffix != ".zip":
+            path = path.with_name(path.name + ".zip")
+        path.parent.mkdir(parents=True, exist_ok=True)
         handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         try:
             with os.fdopen(handle, "wb") as file:
@@ -143,11 +166,23 @@ class GameAlgorithm(abc.ABC):
             raise
 
     @classmethod
-    def load(cls: type[SelfGameAlgorithm], path: str | pathlib.Path, env: Any = None) -> SelfGameAlgorithm:
-        """The model saved at ``path``; ``env`` (optional) is the env to go on training on."""
-        path = pathlib.Path(path)
-        if not path.exists() and path.with_name(path.name + ".zip").exists():
-            path = path.with_name(path.name + ".zip")
+    def load(
+        cls: type[SelfGameAlgorithm],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: Any = None,
+        force_reset: bool = True,
+    ) -> SelfGameAlgorithm:
+        """The model saved at ``path`` (a file path or an open binary file); ``env`` (optional) is the env
+        to go on training on.
+
+        ``force_reset`` is SB3's argument, taken so that code loading any algorithm (the run layer's
+        resume) can pass it; these algorithms start a new episode at every ``learn`` either way.
+        """
+        del force_reset
+        if not isinstance(path, io.IOBase):
+            path = pathlib.Path(path)
+            if not path.exists() and path.with_name(path.name + ".zip").exists():
+                path = path.with_name(path.name + ".zip")
         data, params, _ = load_from_zip_file(path, device="cpu")
         if data is None or data.get("algorithm") != cls.__name__:
             found = None if data is None else data.get("algorithm")

@@ -33,6 +33,8 @@ next subtask. Zero-sum: the adversary's reward is minus the options'. See ``docs
 from __future__ import annotations
 
 import copy
+import io
+import pathlib
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -41,6 +43,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from pettingzoo.utils.env import ParallelEnv
+from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from torch import nn
 
 from robust_options._validation import layer_sizes, non_negative, positive, positive_int, probability
@@ -337,15 +340,28 @@ def gumbel(shape: tuple[int, ...], generator: th.Generator) -> th.Tensor:
 
 
 class _ReplayBuffer:
-    """A ring buffer of joint transitions: per agent observation, critic action, reward, termination, masks."""
+    """A ring buffer of joint transitions: per agent observation, critic action, reward, termination, masks.
 
-    def __init__(self, capacity: int, agents: Sequence[AgentSpec]) -> None:
+    With ``shared_observation`` every agent sees the first agent's observation (the robust-options
+    game: both players observe the env's observation and subtask), so ``obs`` and ``next_obs`` are
+    stored once and every agent's keys read that one copy: half the memory on F1/10th, whose
+    1,086-float game observations dominate a row.
+    """
+
+    def __init__(self, capacity: int, agents: Sequence[AgentSpec], shared_observation: bool = False) -> None:
         self.capacity, self.size, self.position = capacity, 0, 0
         self.arrays: dict[str, np.ndarray] = {}
+        self.aliases: dict[str, str] = {}  # an agent's key -> the stored key it reads
+        first = agents[0]
         for agent in agents:
             n = agent.name
-            self.arrays[f"{n}/obs"] = np.zeros((capacity, agent.observation_dim), np.float32)
-            self.arrays[f"{n}/next_obs"] = np.zeros((capacity, agent.observation_dim), np.float32)
+            for key in ("obs", "next_obs"):
+                if shared_observation and agent is not first:
+                    if agent.observation_dim != first.observation_dim:
+                        raise ValueError("shared_observation needs every agent to have the same observation size")
+                    self.aliases[f"{n}/{key}"] = f"{first.name}/{key}"
+                else:
+                    self.arrays[f"{n}/{key}"] = np.zeros((capacity, agent.observation_dim), np.float32)
             self.arrays[f"{n}/action"] = np.zeros((capacity, agent.action_dim), np.float32)
             self.arrays[f"{n}/reward"] = np.zeros(capacity, np.float32)
             self.arrays[f"{n}/terminated"] = np.zeros(capacity, np.float32)
@@ -354,16 +370,33 @@ class _ReplayBuffer:
                 self.arrays[f"{n}/next_mask"] = np.ones((capacity, agent.action_dim), np.float32)
 
     def add(self, row: Mapping[str, Any]) -> None:
-        """Store one joint transition (keys as the arrays')."""
+        """Store one joint transition (keys as the arrays'; an aliased agent's observations are not read)."""
         for key, array in self.arrays.items():
             array[self.position] = row[key]
         self.position = (self.position + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
+    def __getstate__(self) -> dict[str, Any]:
+        # Only the rows written: a fresh 1M-row F1/10th buffer would otherwise pickle gigabytes of zeros.
+        state = dict(self.__dict__)
+        state["arrays"] = {key: array[: self.size] for key, array in self.arrays.items()}
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        arrays = state.pop("arrays")
+        self.__dict__.update(state)
+        self.arrays = {}
+        for key, rows in arrays.items():
+            fill = 1.0 if key.endswith("mask") else 0.0
+            self.arrays[key] = np.full((self.capacity, *rows.shape[1:]), fill, np.float32)
+            self.arrays[key][: len(rows)] = rows
+
     def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, th.Tensor]:
-        """A uniform minibatch (with replacement, as the original), as tensors."""
+        """A uniform minibatch (with replacement, as the original), as tensors, with every agent's keys."""
         index = rng.integers(0, self.size, size=batch_size)
-        return {key: th.as_tensor(array[index]) for key, array in self.arrays.items()}
+        batch = {key: th.as_tensor(array[index]) for key, array in self.arrays.items()}
+        batch.update({alias: batch[key] for alias, key in self.aliases.items()})
+        return batch
 
 
 # --------------------------------------------------------------------------------------------
@@ -494,8 +527,14 @@ class MADDPG(GameAlgorithm):
         self.critic_optimizers = {
             a.name: th.optim.Adam(self.critics[a.name].parameters(), lr=self.learning_rate) for a in self.agents
         }
-        self.replay_buffer = _ReplayBuffer(min(self.buffer_size, 10_000_000), self.agents)
+        # RobustOptionsParallelEnv gives both players the same observation row.
+        self.replay_buffer = _ReplayBuffer(
+            min(self.buffer_size, 10_000_000),
+            self.agents,
+            shared_observation=isinstance(self.env, RobustOptionsParallelEnv),
+        )
         self.episode_returns: list[dict[str, float]] = []
+        self._episode_over = True
         # The multi-task structure behind predict() (saved, so a loaded model needs no env).
         self.inner_space: Any = None
         self.successors: Any = None
@@ -621,6 +660,24 @@ class MADDPG(GameAlgorithm):
                     p_target.lerp_(p, self.tau)
         return stats
 
+    @property
+    def at_resumable_point(self) -> bool:
+        """True between episodes (outside ``learn``, or on the step that ends one)."""
+        return self._episode_over
+
+    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """Pickle the replay buffer (its written rows) to ``path`` or an open binary file, as SB3's."""
+        save_to_pkl(path, self.replay_buffer)
+
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """Restore a buffer written by :meth:`save_replay_buffer`; it must match this model's agents."""
+        buffer = load_from_pkl(path)
+        if not isinstance(buffer, _ReplayBuffer) or set(buffer.arrays) | set(buffer.aliases) != set(
+            self.replay_buffer.arrays
+        ) | set(self.replay_buffer.aliases):
+            raise ValueError(f"path: {path} does not hold a replay buffer of this MADDPG's agents")
+        self.replay_buffer = buffer
+
     def _step(self, optimizer: th.optim.Optimizer, network: nn.Module, loss: th.Tensor) -> None:
         optimizer.zero_grad()
         loss.backward()
@@ -684,10 +741,14 @@ class MADDPG(GameAlgorithm):
             ):
                 for _ in range(self.gradient_steps):
                     stats = self.train()
+            episode_over = any(terminations.values()) or any(truncations.values())
+            # learn() starts with a reset drawn from np_random, as the loop does after an episode: a
+            # checkpoint at an episode's end resumes exactly.
+            self._episode_over = episode_over
             callback.update_locals(locals())
             if not callback.on_step():
                 break
-            if any(terminations.values()) or any(truncations.values()):
+            if episode_over:
                 self.episode_returns.append(dict(returns))
                 if len(self.episode_returns) % log_interval == 0:
                     self._log(stats, log_interval)
@@ -695,6 +756,7 @@ class MADDPG(GameAlgorithm):
                 returns = dict.fromkeys(env.possible_agents, 0.0)
             else:
                 observations, infos = next_observations, next_infos
+        self._episode_over = True  # the next learn() starts a new episode
         callback.on_training_end()
         return self
 
