@@ -6,9 +6,8 @@ Both learners see the same problem: ``RobustRooms-v0`` pinned to the task ``[s] 
 ``shaping_bonus`` and ``timeout_penalty``) and time-outs
 treated as failures (no bootstrap). SB3 sees the position only (one subtask, one network).
 
-* ``sb3``: SB3 ``PPO`` with PAIRED's own settings for Rooms, read from its table
-  (:data:`~robust_options.algos.baselines.paired.PAIRED_HYPERPARAMETERS` over
-  ``COMMON_HYPERPARAMETERS``: n_steps, batch, epochs, clip (also on the value, as PAIRED's loss),
+* ``sb3``: SB3 ``PPO`` with PAIRED's own settings for Rooms, as a ``PAIRED`` model resolves them
+  (``settings``: n_steps, batch, epochs, clip (also on the value, as PAIRED's loss),
   GAE, normalised advantages, vf and entropy weights, gradient clip, tanh ``net_arch``), so the two
   cannot drift apart; ``--lr`` overrides the learning rate. SB3 has no ``policy_coef`` (its
   surrogate weighs 1). Its log-std is state-independent (SB3's), ``--log-std-init`` sets it.
@@ -37,13 +36,11 @@ ENV_ID = "RobustRooms-v0"
 
 
 def paired_settings() -> dict[str, Any]:
-    """PAIRED's hyperparameters on Rooms: its per-env table over the shared defaults."""
-    from robust_options.algos.baselines.paired import COMMON_HYPERPARAMETERS, PAIRED_HYPERPARAMETERS
+    """PAIRED's hyperparameters on Rooms, as PAIRED itself resolves them (its per-env table over the
+    shared defaults, the shaping bonus and time-out penalty filled in)."""
+    from robust_options.algos.baselines.paired import PAIRED
 
-    settings = {**COMMON_HYPERPARAMETERS, **PAIRED_HYPERPARAMETERS[ENV_ID]}
-    if settings["timeout_penalty"] is None:
-        settings["timeout_penalty"] = settings["shaping_bonus"]
-    return settings
+    return dict(PAIRED(ENV_ID, seed=0).settings)
 
 
 class ShapedSubtask(gym.Wrapper):

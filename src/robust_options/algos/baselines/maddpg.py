@@ -386,9 +386,8 @@ class _ReplayBuffer:
         arrays = state.pop("arrays")
         self.__dict__.update(state)
         self.arrays = {}
-        for key, rows in arrays.items():
-            fill = 1.0 if key.endswith("mask") else 0.0
-            self.arrays[key] = np.full((self.capacity, *rows.shape[1:]), fill, np.float32)
+        for key, rows in arrays.items():  # rows past ``size`` are never read (sample draws below it)
+            self.arrays[key] = np.zeros((self.capacity, *rows.shape[1:]), np.float32)
             self.arrays[key][: len(rows)] = rows
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, th.Tensor]:
