@@ -41,6 +41,7 @@ import numpy as np
 import torch
 
 import robust_options
+from robust_options._io import write_report
 from robust_options.algos import AROSAC, DAGGER, NAIVE, ROSAC
 from robust_options.algos.parallel import assign_subtasks
 from robust_options.eval import evaluate
@@ -337,13 +338,11 @@ def main() -> None:
     if args.rosac_steps and "rosac" not in methods:
         methods.append("rosac")
 
-    json_path = args.out.with_suffix(".json")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
+    json_path = args.out.parent / f"{args.out.name}.json"
 
     def write(data: dict[str, Any]) -> str:
-        json_path.write_text(json.dumps(data, indent=2) + "\n")
         report = markdown(data)
-        args.out.with_suffix(".md").write_text(report + "\n")
+        write_report(args.out, data, report)
         return report
 
     results: dict[str, Any] = json.loads(json_path.read_text()) if json_path.exists() else {}

@@ -33,17 +33,14 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from robust_options._io import write_report
+
 RESULTS = Path(__file__).resolve().parent / "results"
 ENV_ID = "RobustRooms-v0"
 
 
 def _write(out: Path, result: dict[str, Any], lines: list[str]) -> None:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    for suffix, text in ((".json", json.dumps(result, indent=2) + "\n"), (".md", "\n".join(lines) + "\n")):
-        # Not with_suffix: a --name such as "lr0.003" would lose everything after its first dot.
-        temporary = out.parent / f"{out.name}{suffix}.tmp"
-        temporary.write_text(text)
-        os.replace(temporary, out.parent / f"{out.name}{suffix}")
+    write_report(out, result, "\n".join(lines))
 
 
 def _machine() -> str:

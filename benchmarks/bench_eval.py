@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 import robust_options
+from robust_options._io import write_report
 from robust_options.eval import evaluate
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -213,10 +214,8 @@ def main() -> None:
         lines.append(f"Exhaustive worst case: {cases[0]['wall_time_s_median']:.1f} s, {verdict} the 60 s target.")
     markdown = "\n".join(lines) + "\n"
     print(markdown)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps(report, indent=2) + "\n")
-    args.out.with_suffix(".md").write_text(markdown)
-    print(f"written {args.out.with_suffix('.json')} and {args.out.with_suffix('.md')}")
+    json_path, md_path = write_report(args.out, report, markdown)
+    print(f"written {json_path} and {md_path}")
 
 
 if __name__ == "__main__":

@@ -18,7 +18,6 @@ random policy on the same reset seeds; also the mean training return over the fi
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -28,6 +27,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from robust_options._io import write_report
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ENVS = {
@@ -140,10 +141,6 @@ def main(argv: list[str] | None = None) -> int:
         runs=runs,
         summary=summary,
     )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    temporary = args.out.with_suffix(".json.tmp")
-    temporary.write_text(json.dumps(result, indent=2) + "\n")
-    os.replace(temporary, args.out.with_suffix(".json"))
     lines = [
         "# MADDPG on MPE (mpe2): trained vs random policy",
         "",
@@ -160,9 +157,7 @@ def main(argv: list[str] | None = None) -> int:
                 for k in ("eval_trained", "eval_random", "train_first", "train_last")
             )
             lines.append(f"| {name} | {agent} | {cells} |")
-    temporary = args.out.with_suffix(".md.tmp")
-    temporary.write_text("\n".join(lines) + "\n")
-    os.replace(temporary, args.out.with_suffix(".md"))
+    write_report(args.out, result, "\n".join(lines))
     print("\n".join(lines))
     return 0
 

@@ -9,13 +9,21 @@ ratio to SAC measured in the same run. Configurations:
   with the paper's hidden sizes, batch ``K x batch_size`` (F1/10th: [128, 128], 640 rows, lr 1e-3,
   entropy 0.06; Rooms: [64, 64], 300 rows, lr 1e-2, entropy 0.05): the same arithmetic as ROSAC.
 * ``ROSAC before``: the critics' first layer as one matmul over ``[s, a]`` copied per critic (the
-  formulation before this benchmark), float32.
-* ``ROSAC split (fp32)``: the first layer split into observation and action parts
-  (``algos/policies.py``), float32.
+  formulation before this benchmark), float32, with the overheads of the next row.
+* ``ROSAC split (fp32), SB3 mode switch and Polyak``: the first layer split into observation and
+  action parts (``algos/policies.py``), float32, with the training-mode switch walking every module
+  (``nn.Module.train``) and SB3's ``polyak_update`` (two operations per tensor): the defaults
+  before the per-call overhead was cut.
+* ``ROSAC split (fp32)``: the defaults (the mode switch sets the flags from a list, one fused lerp
+  for the Polyak average).
 * ``ROSAC split (bf16)``: and bfloat16 first layers while training (``precision="bf16"``).
 * ``ROSAC auto``: ``ROSAC(env, precision="auto")`` (the defaults are ``ROSAC split (fp32)``).
 * ``ROSAC auto + per_subtask``: and ``update_schedule="per_subtask"`` (K times fewer updates:
   different arithmetic, listed for its wall-clock, not as a like-for-like ratio).
+* ``ROSAC split (fp32) + torch.compile`` (with ``--compile``): the defaults with the actor's
+  ``action_log_prob`` and the critics' and target critics' ``forward`` wrapped in
+  ``torch.compile(dynamic=True)`` (the batch of completing rows varies); its compile time is
+  reported apart (the warm-up).
 
 Also: the replay-buffer gather of a batch (numpy fancy indexing vs ``torch.index_select``) on
 F1/10th rows, and bytes per buffer row beside SB3's ``DictReplayBuffer``.
@@ -36,17 +44,20 @@ import platform
 import statistics
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch as th
+from stable_baselines3.common.utils import polyak_update
+from torch.autograd.graph import increment_version
 
 import robust_options
 from robust_options.algos import ROSAC
 from robust_options.algos.buffers import MultiTaskReplayBuffer
-from robust_options.algos.policies import MultiTaskCritic, fast_bf16_available
+from robust_options.algos.policies import MultiTaskCritic, MultiTaskPolicy, fast_bf16_available
 from robust_options.algos.rosac import PAPER_HYPERPARAMETERS
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -61,6 +72,21 @@ class CriticBefore(MultiTaskCritic):
         k, n, d = x.shape
         x = x.unsqueeze(0).expand(self.n_critics, k, n, d).reshape(self.n_critics * k, n, d)
         return self.q_networks(x).view(self.n_critics, k, n)
+
+
+class PolicyWalkingModes(MultiTaskPolicy):
+    """The training-mode switch through ``nn.Module.train`` on every call (before the overhead cuts)."""
+
+    def _switch_flags(self, mode: bool) -> bool:
+        return False
+
+
+class ROSACWithSB3Polyak(ROSAC):
+    """SB3's ``polyak_update`` for the target critics (before the overhead cuts)."""
+
+    def _update_target(self, params: Sequence[th.Tensor], target_params: Sequence[th.Tensor]) -> None:
+        polyak_update(params, target_params, self.tau)
+        increment_version(list(target_params))  # .data writes leave the bf16 casts' version counters alone
 
 
 def settings(env_id: str) -> dict[str, Any]:
@@ -99,12 +125,26 @@ def make_sac(env_id: str, warmup: int):
     )
 
 
-def configurations(env_id: str, warmup: int) -> dict[str, Any]:
+def compiled(model: ROSAC) -> ROSAC:
+    """``model`` with its networks' forward passes under ``torch.compile`` (the update's arithmetic)."""
+    policy = model.policy
+    policy.actor.action_log_prob = th.compile(policy.actor.action_log_prob, dynamic=True)
+    for critic in (policy.critic, policy.critic_target):
+        critic.forward = th.compile(critic.forward, dynamic=True)
+    return model
+
+
+def configurations(env_id: str, warmup: int, compile_: bool = False) -> dict[str, Any]:
     before = make_rosac(env_id, warmup, precision="fp32")
     before.policy.critic.__class__ = CriticBefore
     before.policy.critic_target.__class__ = CriticBefore
+    uncut = make_rosac(env_id, warmup, precision="fp32")
+    for model in (before, uncut):
+        model.__class__ = ROSACWithSB3Polyak
+        model.policy.__class__ = PolicyWalkingModes
     return {
         "ROSAC before": before,
+        "ROSAC split (fp32), SB3 mode switch and Polyak": uncut,
         "ROSAC split (fp32)": make_rosac(env_id, warmup, precision="fp32"),
         "ROSAC split (bf16)": make_rosac(env_id, warmup, precision="bf16"),
         "ROSAC auto": make_rosac(env_id, warmup, precision="auto"),
@@ -116,14 +156,18 @@ def configurations(env_id: str, warmup: int) -> dict[str, Any]:
             precision="auto",
             update_schedule="per_subtask",
         ),
+        **({"ROSAC split (fp32) + torch.compile": compiled(make_rosac(env_id, warmup))} if compile_ else {}),
         "SAC": make_sac(env_id, warmup),
     }
 
 
-def throughput(env_id: str, steps: int, repeats: int, warmup: int) -> dict[str, Any]:
-    models = configurations(env_id, warmup)
-    for model in models.values():  # fill past learning_starts (per_subtask: every subtask's own rows too)
+def throughput(env_id: str, steps: int, repeats: int, warmup: int, compile_: bool = False) -> dict[str, Any]:
+    models = configurations(env_id, warmup, compile_)
+    warmup_s = {}
+    for name, model in models.items():  # fill past learning_starts (per_subtask: every subtask's own rows too)
+        start = time.perf_counter()
         model.learn(warmup + 50)
+        warmup_s[name] = round(time.perf_counter() - start, 1)
     samples: dict[str, list[float]] = {name: [] for name in models}
     for _ in range(repeats):
         for name, model in models.items():
@@ -145,6 +189,7 @@ def throughput(env_id: str, steps: int, repeats: int, warmup: int) -> dict[str, 
         "ratio_vs_sac": {k: round(v / medians["SAC"], 2) for k, v in medians.items()},
         "median_ratio_vs_sac_within_repeat": {k: round(statistics.median(v), 2) for k, v in ratios_in_repeat.items()},
         "samples": {k: [round(x, 1) for x in v] for k, v in samples.items()},
+        "warmup_s": warmup_s,
     }
 
 
@@ -201,6 +246,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the same for every method)")
     parser.add_argument("--quick", action="store_true", help="smoke run")
+    parser.add_argument("--compile", action="store_true", help="also time the defaults under torch.compile")
     parser.add_argument(
         "--name", default="throughput", help="stem of the results files (e.g. one per machine: results/NAME.{json,md})"
     )
@@ -225,7 +271,7 @@ def main() -> None:
         env_id = ENVS[name]
         env_steps = steps if name == "f110" else 5 * steps
         warmup = 300 if args.quick else args.warmup
-        result["envs"][name] = throughput(env_id, env_steps, repeats, warmup)
+        result["envs"][name] = throughput(env_id, env_steps, repeats, warmup, args.compile)
         result["envs"][name]["buffer"] = buffer_bytes(env_id, 500 if args.quick else 3000)
         result["envs"][name]["command"] = result["command"]
     result["gather_ms_f110_batch_640"] = gather(repeats=20 if args.quick else 200)
@@ -250,12 +296,13 @@ def main() -> None:
             "",
             f"`{r.get('command', result['command'])}`, {r['repeats']} repeats of {r['steps_per_repeat']:,} steps.",
             "",
-            "| configuration | steps/s | vs SAC (medians) | vs SAC (median of per-repeat ratios) |",
-            "|---|---|---|---|",
+            "| configuration | steps/s | vs SAC (medians) | vs SAC (median of per-repeat ratios) | warm-up (s) |",
+            "|---|---|---|---|---|",
         ]
         for config, value in r["median_steps_per_second"].items():
             within = r["median_ratio_vs_sac_within_repeat"].get(config, 1.0)
-            lines.append(f"| {config} | {value} | {r['ratio_vs_sac'][config]}x | {within}x |")
+            warm = r.get("warmup_s", {}).get(config, "")
+            lines.append(f"| {config} | {value} | {r['ratio_vs_sac'][config]}x | {within}x | {warm} |")
         b = r["buffer"]
         lines += [
             "",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pickle
 import tempfile
 
 import gymnasium as gym
@@ -184,6 +185,48 @@ def test_relabelling_recomputes_completion_rewards_and_forgets_overwritten_steps
     assert sorted(buffer.completions) == [3]
     assert buffer.relabel_completions(KnownValue(), 0.5, th.Generator()) == 1
     np.testing.assert_allclose(buffer.rewards[:, 0], [-3.0, -4.0, -2.0, 24.0], rtol=1e-6)
+
+
+@pytest.mark.parametrize("optimize_memory_usage", [False, True])
+def test_a_pickled_subtask_buffer_holds_only_its_written_rows_and_comes_back_whole(optimize_memory_usage):
+    space = spaces.Box(-1.0, 1.0, (1081,), np.float32)  # F1/10th's LiDAR width
+    buffer = SubtaskReplayBuffer(
+        20_000, space, spaces.Box(-1.0, 1.0, (2,), np.float32), device="cpu",
+        optimize_memory_usage=optimize_memory_usage, handle_timeout_termination=not optimize_memory_usage,
+        store_completions=True,
+    )  # fmt: skip
+    rng = np.random.default_rng(0)
+    for t in range(30):
+        obs, next_obs = rng.random((2, 1, 1081), dtype=np.float32)
+        info = completion_info(1.0, [[0.1, 0.2]], [True]) if t == 7 else [{"TimeLimit.truncated": t == 9}]
+        buffer.add(obs, next_obs, rng.random((1, 2)), np.array([float(t)]), np.array([t % 10 == 9]), info)
+    data = pickle.dumps(buffer)
+    allocated = buffer.observations.nbytes * (1 if optimize_memory_usage else 2)
+    assert len(data) < 40 * 1081 * 4 * 2 < allocated / 100  # about 30 rows, not 20,000
+    restored = pickle.loads(data)
+    assert (restored.pos, restored.full, restored.buffer_size) == (30, False, 20_000)
+    for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
+        old, new = getattr(buffer, name, None), getattr(restored, name, None)
+        if old is None:
+            assert new is None
+            continue
+        assert new.shape == old.shape and new.dtype == old.dtype
+        np.testing.assert_array_equal(new, old)  # the rows past pos are zeros on both sides
+    assert sorted(restored.completions) == [7]
+    np.random.seed(3)  # noqa: NPY002 - SB3's buffers sample from the global generator
+    before = buffer.sample(8)
+    np.random.seed(3)  # noqa: NPY002
+    after = restored.sample(8)
+    for x, y in zip(before, after):
+        th.testing.assert_close(x, y, rtol=0, atol=0)
+    # A full (wrapped) buffer pickles every row.
+    small = SubtaskReplayBuffer(4, space, spaces.Box(-1.0, 1.0, (2,), np.float32), device="cpu")
+    for t in range(6):
+        obs, next_obs = rng.random((2, 1, 1081), dtype=np.float32)
+        small.add(obs, next_obs, rng.random((1, 2)), np.array([t]), np.array([False]), [{}])
+    again = pickle.loads(pickle.dumps(small))
+    assert again.full and again.pos == small.pos
+    np.testing.assert_array_equal(again.observations, small.observations)
 
 
 class NearExitRooms(RoomsEnv):
@@ -411,8 +454,17 @@ def test_callbacks_see_every_step_and_can_stop_training(tmp_path):
     assert model.iteration == 2 and model.num_timesteps >= 2 * K * STEPS
     # One on_step per env step used, each at its own step count, as SB3's collect_rollouts.
     assert counter.seen == list(range(1, model.num_timesteps + 1))
-    # So evaluations and checkpoints are stamped with the step at which they fell due.
-    assert [row["timesteps"] for row in evaluation.rows] == list(range(500, model.num_timesteps + 1, 500))
+    # The networks they see were trained on the whole iteration: an evaluation that falls due waits
+    # for the iteration's last step and is stamped with it, once per iteration however many fell due.
+    ends = [record["num_timesteps"] for record in model.iteration_log]
+    assert ends[-1] == model.trained_timesteps == model.num_timesteps
+    expected, due = [], 500
+    for end in ends:
+        if end >= due:
+            expected.append(end)
+            due = (end // 500 + 1) * 500
+    assert len(expected) == 2 and [row["timesteps"] for row in evaluation.rows] == expected
+    # SB3's CheckpointCallback counts calls, so its files are named after the steps they fell due at.
     names = sorted(path.name for path in tmp_path.glob("arosac_*_steps.zip"))
     due = range(K * STEPS, model.num_timesteps + 1, K * STEPS)
     assert names == sorted(f"arosac_{n}_steps.zip" for n in due)

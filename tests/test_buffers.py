@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
 
@@ -229,3 +231,34 @@ def test_not_enough_memory_warns_as_sb3_does(monkeypatch):
     env = RoomsEnv()
     with pytest.warns(UserWarning, match="not have apparently enough memory"):
         MultiTaskReplayBuffer(10_000, env.observation_space, env.action_space, device="cpu")
+
+
+@pytest.mark.parametrize("relabel", [False, True])
+def test_a_pickled_buffer_holds_only_its_written_rows_and_comes_back_identical(relabel):
+    buffer, env = make_buffer(50_000, relabel=relabel)
+    feed(buffer, env, 300)
+    data = pickle.dumps(buffer)
+    assert len(data) < 300 * 200 < buffer.nbytes() / 10  # about 300 rows, not 50,000
+    restored = pickle.loads(data)
+    assert (restored.pos, restored.full, restored.buffer_size) == (300, False, 50_000)
+    for old, new in zip(buffer._row_arrays(), restored._row_arrays()):
+        assert new.shape == old.shape and new.dtype == old.dtype
+        np.testing.assert_array_equal(new, old)  # slots past pos are -1 on both sides
+    assert restored.dones is restored.terminals
+    np.testing.assert_array_equal(restored._index.member, buffer._index.member)
+    np.random.seed(5)  # noqa: NPY002
+    before = buffer.sample_subtasks(16)
+    np.random.seed(5)  # noqa: NPY002
+    after = restored.sample_subtasks(16)
+    for field in ("observations", "rewards", "next_observations", "completed_index", "candidate_observations"):
+        np.testing.assert_array_equal(getattr(before, field).numpy(), getattr(after, field).numpy())
+    # Both go on the same way: new rows, then wrapping (a full buffer pickles every row).
+    for b in (buffer, restored):
+        feed(b, env, 200, seed=1)
+    np.testing.assert_array_equal(buffer.rewards, restored.rewards)
+    small, small_env = make_buffer(40, relabel=relabel)
+    feed(small, small_env, 90)
+    again = pickle.loads(pickle.dumps(small))
+    assert again.full and again.pos == small.pos
+    for old, new in zip(small._row_arrays(), again._row_arrays()):
+        np.testing.assert_array_equal(new, old)

@@ -364,10 +364,10 @@ def test_sweep_on_processes_end_to_end_and_a_second_call_trains_nothing(process_
         folder = out / "runs" / key / "seed0"
         record = json.loads((folder / "run.json").read_text())
         assert (record["status"], record["algo"], record["seed"]) == ("finished", algo, 0)
-    # Both evaluate every 100 steps, as SB3's callbacks count them; NAIVE's callbacks see each step of
-    # its iterations (3 subtasks x 40 steps) as it happened, and the run's last step (240) is evaluated too.
+    # Both evaluate every 100 steps, as SB3's callbacks count them; NAIVE's networks exist only at the
+    # end of its iterations (3 subtasks x 40 steps), so an evaluation due at 100 or 200 waits for 120 or 240.
     assert [row["timesteps"] for row in _metrics(out / "runs" / "rosac" / "seed0")] == ["100", "200"]
-    assert [row["timesteps"] for row in _metrics(out / "runs" / "naive" / "seed0")] == ["100", "200", "240"]
+    assert [row["timesteps"] for row in _metrics(out / "runs" / "naive" / "seed0")] == ["120", "240"]
     assert summary["methods"]["rosac"]["final"]["timesteps"]["mean"] == 200
     assert (out / "summary.md").is_file() and (out / "figure.png").is_file()
     stamps = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/seed0/model.zip")}

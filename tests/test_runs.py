@@ -15,7 +15,7 @@ import pytest
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
-from robust_options._io import atomic_write, write_json_atomic
+from robust_options._io import atomic_write, write_json_atomic, write_report
 from robust_options.algos.registry import get_algorithm
 from robust_options.runs import RunConfig, RunFolderError, latest_checkpoint, run_status, train_run
 
@@ -244,6 +244,14 @@ def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path, monkeypatc
     assert path.stat().st_mode & 0o777 == 0o666 & ~_umask()
 
 
+def test_a_report_stem_with_dots_keeps_its_whole_name(tmp_path):
+    (tmp_path / "lr0.json").write_text("another run's file\n")
+    paths = write_report(tmp_path / "results" / "lr0.003", {"lr": 0.003}, "# lr 0.003")
+    assert paths == (tmp_path / "results" / "lr0.003.json", tmp_path / "results" / "lr0.003.md")
+    assert json.loads(paths[0].read_text()) == {"lr": 0.003} and paths[1].read_text() == "# lr 0.003\n"
+    assert (tmp_path / "lr0.json").read_text() == "another run's file\n"
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
@@ -331,6 +339,11 @@ def test_arosac_resumes_with_a_warning_that_it_is_not_exact(tmp_path):
     assert run["resumed"][0]["exact"] is False and run["resumed"][0]["from_steps"] == stopped["latest_checkpoint"]
     steps = [int(r["timesteps"]) for r in eval_rows(tmp_path / "r")]
     assert steps == sorted(set(steps))  # no row twice
+    # Evaluations and checkpoints wait for the end of the iteration whose networks they hold.
+    model = get_algorithm("arosac").load(str(tmp_path / "r" / "model.zip"))
+    ends = {record["num_timesteps"] for record in model.iteration_log}
+    saved = {int(path.name.split("_")[1]) for path in (tmp_path / "r" / "checkpoints").glob("model_*_steps.zip")}
+    assert len(steps) >= 2 and set(steps) <= ends and saved and saved <= ends
 
 
 def test_resume_may_raise_steps_keeping_the_run_s_default_frequencies(tmp_path):

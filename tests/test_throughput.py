@@ -127,6 +127,50 @@ def test_bf16_first_layers_multiply_by_the_current_weights_after_every_update():
     model.policy.set_training_mode(False)
 
 
+class TrackedReLU(th.nn.ReLU):
+    """A module with its own ``train``, as a user's dropout-like layer would have."""
+
+    calls: list[bool] = []
+
+    def train(self, mode: bool = True):
+        TrackedReLU.calls.append(mode)
+        return super().train(mode)
+
+
+def test_the_mode_switch_sets_the_flags_module_train_sets_and_respects_custom_train():
+    policy = small_rosac(precision="bf16").policy
+    for mode in (True, False, True, False):
+        policy.set_training_mode(mode)
+        assert all(m.training == mode for m in (policy, *policy.actor.modules(), *policy.critic.modules()))
+        assert not any(m.training for m in policy.critic_target.modules())  # the target stays in evaluation
+        assert all(layer.compute_dtype == (th.bfloat16 if mode else None) for layer in policy.first_layers())
+    # A module that overrides train() is switched through nn.Module.train, so its own code runs.
+    TrackedReLU.calls.clear()
+    custom = small_rosac(policy_kwargs=dict(net_arch=[16, 16], activation_fn=TrackedReLU)).policy
+    TrackedReLU.calls.clear()
+    custom.set_training_mode(True)
+    assert True in TrackedReLU.calls
+    assert all(m.training for m in custom.critic.modules())
+    assert not any(m.training for m in custom.critic_target.modules())
+
+
+def test_polyak_update_is_sb3_s_average_and_moves_the_version_counters():
+    from stable_baselines3.common.utils import polyak_update
+
+    model = small_rosac(tau=0.05)
+    critic, target = list(model.critic.parameters()), list(model.critic_target.parameters())
+    with th.no_grad():
+        for param in critic:
+            param.add_(th.randn_like(param))
+    expected = [t.detach().clone() for t in target]
+    polyak_update(critic, expected, 0.05)
+    versions = [t._version for t in target]
+    model._update_target(critic, target)
+    for got, want in zip(target, expected, strict=True):
+        th.testing.assert_close(got, want, rtol=1e-6, atol=1e-7)
+    assert all(t._version > v for t, v in zip(target, versions, strict=True))
+
+
 def test_bf16_trained_model_saves_and_loads_with_identical_predictions(tmp_path):
     model = small_rosac(precision="bf16")
     with warnings.catch_warnings():

@@ -61,6 +61,21 @@ def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
         handle.write(json.dumps(data, indent=2) + "\n")
 
 
+def write_report(stem: str | os.PathLike[str], data: Any, markdown: str) -> tuple[Path, Path]:
+    """Write ``data`` to ``STEM.json`` and ``markdown`` to ``STEM.md``, each atomically; return both paths.
+
+    The suffixes are appended, never substituted: ``STEM`` may hold dots (``results/lr0.003``),
+    which ``Path.with_suffix`` would cut (to ``lr0``, overwriting another run's files).
+    """
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    json_path, md_path = stem.parent / f"{stem.name}.json", stem.parent / f"{stem.name}.md"
+    write_json_atomic(json_path, data)
+    with atomic_write(md_path) as handle:
+        handle.write(markdown.rstrip("\n") + "\n")
+    return json_path, md_path
+
+
 def save_model_atomic(model: Any, path: str | os.PathLike[str]) -> None:
     """``model.save`` (an SB3 zip) to ``path``, atomically: SB3 writes into the open temporary file."""
     with atomic_write(path, "wb") as handle:

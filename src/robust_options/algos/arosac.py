@@ -36,9 +36,13 @@ Design decisions:
 * **Callbacks** get what SB3's ``collect_rollouts`` gives them, once the iteration has finished:
   ``callback.on_step()`` once per env step, with ``num_timesteps`` counted up to that step and
   that step's ``new_obs``, ``rewards``, ``dones``, ``infos`` in ``callback.locals`` (every
-  subtask's steps in turn, then the D rollouts'), so checkpoints and evaluations are stamped with
-  the step they fell due at. The networks they see are the iteration's final ones. A callback
-  returning ``False`` stops training there; ``num_timesteps`` still counts the whole iteration.
+  subtask's steps in turn, then the D rollouts'). The networks they see are the iteration's final
+  ones, trained on all of its steps: :attr:`trained_timesteps` says how many, and
+  :attr:`at_resumable_point` is True only on the iteration's last step. So the library's
+  evaluation callback and the run layer's checkpoints wait for that step and are stamped with it
+  (a learning curve never shows networks at fewer env steps than they learnt from, and an
+  evaluation that fell due twice in one iteration is made once). A callback returning ``False``
+  stops training there; ``num_timesteps`` still counts the whole iteration.
 * **Saving.** ``save`` stores every subtask's networks (the MultiTaskPolicy), D, the entropy
   coefficients, every subtask SAC's optimiser states and the counters; a loaded (or ``close()``d,
   or ``set_env``) model resumes from them. Like SB3 it leaves the replay buffers out
@@ -417,6 +421,8 @@ class AROSAC(BaseAlgorithm):
         self.seed = seed_check(self.seed, "seed", allow_none=True)
         # Run state (a saved model restores these).
         self.iteration = 0
+        #: env steps the current networks were trained on (the last iteration's end).
+        self.trained_timesteps = 0
         self.initial_states: list[list[Any]] | None = None
         self.ent_coef_values: np.ndarray | None = None
         #: per subtask, its SAC's optimiser states after the last iteration (saved; resumed from).
@@ -591,6 +597,16 @@ class AROSAC(BaseAlgorithm):
         return [(float(self.ent_coef_values[k]), states[k]) for k in range(self.num_subtasks)]
 
     @property
+    def at_resumable_point(self) -> bool:
+        """Whether the model's state is that of its step count: not while an iteration's steps are replayed.
+
+        The run layer checkpoints only at such points (:mod:`robust_options.runs`): a checkpoint
+        taken in the middle of the replay would hold the iteration's final networks and D under an
+        earlier step count.
+        """
+        return self.num_timesteps >= getattr(self, "trained_timesteps", 0)
+
+    @property
     def replay_buffer(self) -> WorkerReplayBuffers | None:
         """A handle to the subtasks' replay buffers (``None`` while no worker runs and none is loaded)."""
         running = self._backend is not None and self._backend.started
@@ -738,6 +754,7 @@ class AROSAC(BaseAlgorithm):
             results, train_steps, rollout_steps, rollout_completed, added, started, trained, finished
         )
         self.num_timesteps = start_timesteps
+        self.trained_timesteps = start_timesteps + steps
         try:
             return self._replay_steps_to(callback, results, rollout_transitions)
         finally:

@@ -16,7 +16,9 @@ final set does not contain its state; its reward, completion and jumps are recom
 
 from __future__ import annotations
 
+import copy
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, cast
 
@@ -32,7 +34,33 @@ except ImportError:  # pragma: no cover
 
 from robust_options.envs.core import SubtaskFunctions
 
-__all__ = ["MultiTaskBatch", "MultiTaskReplayBuffer"]
+__all__ = ["MultiTaskBatch", "MultiTaskReplayBuffer", "restore_unwritten_rows", "without_unwritten_rows"]
+
+
+def without_unwritten_rows(state: dict[str, Any], rows: dict[str, int]) -> dict[str, Any]:
+    """A copy of a buffer's ``__dict__`` whose arrays named in ``rows`` keep only their first ``rows[name]`` rows.
+
+    Replay buffers allocate every row up front (SB3's default 1M rows are 8.6 GB per F1/10th buffer)
+    and checkpoints pickle them: a buffer's ``__getstate__`` cuts the rows never written.
+    """
+    state = dict(state)
+    for name, count in rows.items():
+        if isinstance(state.get(name), np.ndarray):
+            state[name] = state[name][:count]
+    return state
+
+
+def restore_unwritten_rows(state: dict[str, Any], names: Sequence[str], size: int, fill: int = 0) -> None:
+    """Grow, in ``state``, each array in ``names`` cut by :func:`without_unwritten_rows` back to ``size`` rows.
+
+    The rows past the written ones are what the buffer allocates: ``fill`` (zeros by default).
+    """
+    for name in names:
+        array = state.get(name)
+        if isinstance(array, np.ndarray) and len(array) < size:
+            whole = np.full((size, *array.shape[1:]), fill, dtype=array.dtype)
+            whole[: len(array)] = array
+            state[name] = whole
 
 
 @dataclass
@@ -241,6 +269,29 @@ class MultiTaskReplayBuffer(ReplayBuffer):
             self.slots,
             self.timeouts,
         )
+
+    _ROW_ARRAY_NAMES = (
+        "observations", "next_observations", "actions", "rewards", "subtasks", "terminals", "completed", "slots",
+        "timeouts",
+    )  # fmt: skip
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle only the rows written (and their index entries); see :func:`without_unwritten_rows`."""
+        written = self.buffer_size if self.full else self.pos
+        state = without_unwritten_rows(self.__dict__, dict.fromkeys(self._ROW_ARRAY_NAMES, written))
+        del state["dones"]  # the same array as terminals
+        index = state["_index"] = copy.copy(self._index)
+        index.member = index.member[:written]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Grow the rows back to ``buffer_size`` (slots past the written rows are -1: no candidates)."""
+        size = state["buffer_size"]
+        restore_unwritten_rows(state, [n for n in self._ROW_ARRAY_NAMES if n != "slots"], size)
+        restore_unwritten_rows(state, ["slots"], size, fill=-1)
+        restore_unwritten_rows(vars(state["_index"]), ["member"], size)
+        state["dones"] = state["terminals"]
+        self.__dict__.update(state)
 
     @property
     def relabel(self) -> bool:

@@ -425,13 +425,35 @@ class MultiTaskPolicy(BasePolicy):
         In training mode the first layers multiply in the training precision
         (:meth:`set_precision`); in evaluation mode (acting, the adversary's values) in float32.
         """
-        self.actor.set_training_mode(mode)
-        self.critic.train(mode)
-        self.critic_target.train(False)
-        self.training = mode
-        dtype = PRECISIONS[getattr(self, "precision", "fp32")] if mode else None
+        precision = getattr(self, "precision", "fp32")
+        if not self._switch_flags(mode):
+            self.actor.set_training_mode(mode)
+            self.critic.train(mode)
+            self.critic_target.train(False)
+            self.training = mode
+        dtype = PRECISIONS[precision] if mode else None
         for layer in self.first_layers():
             layer.compute_dtype = None if dtype == th.float32 else dtype
+
+    def _switch_flags(self, mode: bool) -> bool:
+        """Set ``training`` on the policy, actor and critic modules directly, if that is all ``train`` does.
+
+        SB3 switches the mode two or three times per env step; ``nn.Module.train`` walks the module
+        tree through ``nn.Module.__setattr__``, about a tenth of a Rooms update (small networks:
+        per-call overhead, not arithmetic). Where no module overrides ``train`` and the target is in
+        evaluation mode, the same flags are set from a list made once. Returns False otherwise.
+        """
+        modules = self.__dict__.get("_mode_modules")
+        if modules is None:
+            modules = (self, *self.actor.modules(), *self.critic.modules())
+            plain = all(type(module).train is nn.Module.train for module in modules)
+            # Stored past nn.Module.__setattr__: a plain tuple, never a registered submodule.
+            self.__dict__["_mode_modules"] = modules = modules if plain else ()
+        if not modules or self.critic_target.training:
+            return False
+        for module in modules:
+            module.__dict__["training"] = mode
+        return True
 
     def set_precision(self, precision: str) -> None:
         """The matmul precision of the first layers while training: ``"fp32"`` or ``"bf16"``."""

@@ -49,9 +49,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
-from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
-from torch.autograd.graph import increment_version
 
 from robust_options._validation import check_saved_model, discount, entropy_coefficient, positive_int, probability
 from robust_options._validation import target_entropy as check_target_entropy
@@ -434,6 +432,7 @@ class ROSAC(OffPolicyAlgorithm):
 
         stats: dict[str, list[th.Tensor]] = {"critic_loss": [], "actor_loss": [], "ent_coef": [], "ent_coef_loss": []}
         critic_params = list(self.critic.parameters())
+        target_params = list(self.critic_target.parameters())
         target_entropy = cast(float, self.target_entropy)  # _setup_model resolved "auto" to a float
         ready = None
         if self.update_schedule == "per_subtask":
@@ -485,14 +484,22 @@ class ROSAC(OffPolicyAlgorithm):
             stats["actor_loss"].append(actor_per_subtask.detach())
 
             if gradient_step % self.target_update_interval == 0:
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-                # SB3's polyak_update writes through .data, which leaves the version counters that
-                # the target's bfloat16 weight casts are keyed on unchanged.
-                increment_version(list(self.critic_target.parameters()))
+                self._update_target(critic_params, target_params)
 
         self._n_updates += gradient_steps
         if gradient_steps:
             self._log_train_stats(stats)
+
+    def _update_target(self, params: Sequence[th.Tensor], target_params: Sequence[th.Tensor]) -> None:
+        """Polyak averaging ``target <- (1 - tau) target + tau params``, one fused lerp over all tensors.
+
+        SB3's ``polyak_update`` takes two operations per tensor, through ``.data``: on Rooms' small
+        networks that overhead counts, and writing through ``.data`` leaves the version counters
+        alone, which the target's bfloat16 weight casts are keyed on. In place on the tensors
+        themselves, the counters move.
+        """
+        with th.no_grad():
+            th._foreach_lerp_(list(target_params), list(params), self.tau)
 
     def _log_train_stats(self, stats: dict[str, list[th.Tensor]]) -> None:
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")

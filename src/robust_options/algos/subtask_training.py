@@ -47,6 +47,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 
 from robust_options._validation import subtask_index
+from robust_options.algos.buffers import restore_unwritten_rows, without_unwritten_rows
 from robust_options.algos.policies import MultiTaskPolicy, StackedLinear
 from robust_options.envs.core import get_multitask_env
 from robust_options.envs.wrappers import SubtaskMDP
@@ -341,6 +342,23 @@ class SubtaskReplayBuffer(ReplayBuffer):
         values = np.where(allowed, value.batch_candidate_values(candidates, generator), np.inf).min(axis=1)
         self.rewards[positions, 0] = (plain + gamma * values).astype(np.float32)
         return len(positions)
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle only the rows written (checkpoints and the worker pipes pickle the buffer; see
+        :func:`~robust_options.algos.buffers.without_unwritten_rows`)."""
+        written = self.buffer_size if self.full else self.pos
+        rows = dict.fromkeys(_ROW_ARRAYS, written)
+        if self.optimize_memory_usage and not self.full:  # the last next observation lies one row past pos
+            rows["observations"] = min(written + 1, self.buffer_size)
+        return without_unwritten_rows(self.__dict__, rows)
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Grow the arrays back to ``buffer_size`` rows (zeros past the written ones, as SB3 allocates)."""
+        restore_unwritten_rows(state, _ROW_ARRAYS, state["buffer_size"])
+        self.__dict__.update(state)
+
+
+_ROW_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
 
 # --------------------------------------------------------------------------------------------

@@ -11,8 +11,15 @@ never counted, and it draws no numbers from the training random generators (dete
 use none; stochastic ones run under a forked, seeded torch generator), so the learning curve is
 the same with or without the callback.
 
+A model whose callbacks run after its networks were trained on later steps (AROSAC, DAGGER and
+NAIVE replay an iteration's steps once it has finished) says so with ``trained_timesteps``, the env
+steps its current networks learnt from: an evaluation that falls due earlier waits for that step and
+is stamped with it, so a curve never shows networks at fewer steps than they were trained on, and
+one that falls due twice in an iteration is made once.
+
 The callback relies on the model for three things only: ``num_timesteps``, ``predict`` and, where
-present, ``logger``. An algorithm that is not an SB3 ``BaseAlgorithm`` can drive it the SB3 way:
+present, ``logger`` (and ``trained_timesteps``, above). An algorithm that is not an SB3
+``BaseAlgorithm`` can drive it the SB3 way:
 ``callback.init_callback(model)``, ``callback.on_training_start(locals(), globals())`` (optional),
 ``callback.on_step()`` after every environment step, ``callback.on_training_end()``.
 """
@@ -162,7 +169,8 @@ class RobustEvalCallback(BaseCallback):
             self.evaluate_now()
 
     def _on_step(self) -> bool:
-        if self.num_timesteps >= self._next_evaluation:
+        trained = int(getattr(self.model, "trained_timesteps", 0))
+        if self.num_timesteps >= max(self._next_evaluation, trained):
             self.evaluate_now()
         return True
 

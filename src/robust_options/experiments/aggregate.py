@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from robust_options._io import write_report
 from robust_options.eval.plots import PAPER_PANELS, load_eval_csv, plot_learning_curves
 
 __all__ = ["METRICS", "aggregate", "metric_at", "read_curve", "summarise"]
@@ -218,12 +218,6 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
-def _write_text(path: Path, text: str) -> None:
-    temporary = path.with_name(f".{path.name}.tmp")
-    temporary.write_text(text)
-    os.replace(temporary, path)
-
-
 def aggregate(out: str | Path, *, budgets: Sequence[int] | None = None, figure: bool = True) -> dict[str, Any]:
     """Aggregate the sweep in ``out`` (its ``sweep.json``) into figures and summaries there; return the summary.
 
@@ -285,6 +279,5 @@ def aggregate(out: str | Path, *, budgets: Sequence[int] | None = None, figure: 
                 report["figures"].append(path.name)
         else:
             report["figure_note"] = "No figure: no run has written an evaluation yet."
-    _write_text(out / "summary.json", json.dumps(_json_safe(report), indent=2) + "\n")
-    _write_text(out / "summary.md", _markdown(report))
+    write_report(out / "summary", _json_safe(report), _markdown(report))
     return report
