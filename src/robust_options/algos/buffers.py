@@ -256,24 +256,14 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         arrays = (*self._row_arrays(), self.candidate_observations, self.candidate_allowed)
         return sum(a.nbytes for a in arrays) + self._index.nbytes
 
-    def _row_arrays(self) -> tuple[np.ndarray, ...]:
-        """The arrays with one entry per row (the candidate store and the index are not)."""
-        return (
-            self.observations,
-            self.next_observations,
-            self.actions,
-            self.rewards,
-            self.subtasks,
-            self.terminals,
-            self.completed,
-            self.slots,
-            self.timeouts,
-        )
-
     _ROW_ARRAY_NAMES = (
         "observations", "next_observations", "actions", "rewards", "subtasks", "terminals", "completed", "slots",
         "timeouts",
     )  # fmt: skip
+
+    def _row_arrays(self) -> tuple[np.ndarray, ...]:
+        """The arrays with one entry per row (the candidate store and the index are not)."""
+        return tuple(getattr(self, name) for name in self._ROW_ARRAY_NAMES)
 
     def __getstate__(self) -> dict[str, Any]:
         """Pickle only the rows written (and their index entries); see :func:`without_unwritten_rows`."""
