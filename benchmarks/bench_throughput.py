@@ -14,13 +14,14 @@ ratio to SAC measured in the same run. Configurations:
   action parts (``algos/policies.py``), float32, with the training-mode switch walking every module
   (``nn.Module.train``) and SB3's ``polyak_update`` (two operations per tensor): the defaults
   before the per-call overhead was cut.
-* ``ROSAC split (fp32)``: the defaults (the mode switch sets the flags from a list, one fused lerp
-  for the Polyak average).
+* ``ROSAC split (fp32)``: the mode switch sets the flags from a list, one fused lerp for the
+  Polyak average (the defaults on Rooms and on CPUs without fast bf16).
 * ``ROSAC split (bf16)``: and bfloat16 first layers while training (``precision="bf16"``).
-* ``ROSAC auto``: ``ROSAC(env, precision="auto")`` (the defaults are ``ROSAC split (fp32)``).
+* ``ROSAC auto``: ``ROSAC(env, precision="auto")``, the defaults (bf16 on F1/10th where the CPU
+  has fast bf16, else ``ROSAC split (fp32)``).
 * ``ROSAC auto + per_subtask``: and ``update_schedule="per_subtask"`` (K times fewer updates:
   different arithmetic, listed for its wall-clock, not as a like-for-like ratio).
-* ``ROSAC split (fp32) + torch.compile`` (with ``--compile``): the defaults with the actor's
+* ``ROSAC split (fp32) + torch.compile`` (with ``--compile``): ``ROSAC split (fp32)`` with the actor's
   ``action_log_prob`` and the critics' and target critics' ``forward`` wrapped in
   ``torch.compile(dynamic=True)`` (the batch of completing rows varies); its compile time is
   reported apart (the warm-up).
@@ -156,7 +157,11 @@ def configurations(env_id: str, warmup: int, compile_: bool = False) -> dict[str
             precision="auto",
             update_schedule="per_subtask",
         ),
-        **({"ROSAC split (fp32) + torch.compile": compiled(make_rosac(env_id, warmup))} if compile_ else {}),
+        **(
+            {"ROSAC split (fp32) + torch.compile": compiled(make_rosac(env_id, warmup, precision="fp32"))}
+            if compile_
+            else {}
+        ),
         "SAC": make_sac(env_id, warmup),
     }
 
@@ -246,7 +251,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the same for every method)")
     parser.add_argument("--quick", action="store_true", help="smoke run")
-    parser.add_argument("--compile", action="store_true", help="also time the defaults under torch.compile")
+    parser.add_argument("--compile", action="store_true", help="also time ROSAC split (fp32) under torch.compile")
     parser.add_argument(
         "--name", default="throughput", help="stem of the results files (e.g. one per machine: results/NAME.{json,md})"
     )

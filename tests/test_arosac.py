@@ -591,6 +591,19 @@ def test_vec_env_wrappers_are_refused():
         AROSAC("MultiTaskPolicy", VecNormalize(DummyVecEnv([lambda: gym.make("RobustRooms-v0")])), **TINY)
 
 
+@pytest.mark.parametrize("cap, expected", [(7, 7), (None, 150), (-1, None)])
+def test_env_copies_made_from_a_subprocess_vec_env_keep_its_episode_cap(cap, expected):
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    # make(id, max_episode_steps=N) keeps N out of the spec's kwargs, where the copies were made from.
+    vec_env = SubprocVecEnv([lambda: gym.make("robust_options:RobustRooms-v0", max_episode_steps=cap)])
+    try:
+        copy = arosac_module.EnvFactory.from_env(vec_env)()
+    finally:
+        vec_env.close()
+    assert get_multitask_env(copy).max_episode_steps == expected
+
+
 def resumed_trainers(model):
     return [trainer for worker in model._workers().workers for trainer in worker.trainers.values()]
 
@@ -618,7 +631,13 @@ def test_the_tuned_entropy_coefficient_and_optimiser_states_survive(tmp_path, ho
             assert old.keys() == new.keys()
             for key in old:
                 assert th.equal(old[key]["exp_avg"], new[key]["exp_avg"]), (name, key)
+        for name in ("num_timesteps", "_n_updates", "_episode_num"):
+            assert getattr(trainer.model, name) == states[k][name] > 0, name
+    assert model.saves_all_training_state
     model.close()
+    # A model saved before the step counters were kept does not claim an exact resume.
+    model.training_states = [{key: v for key, v in state.items() if key != "num_timesteps"} for state in states]
+    assert not model.saves_all_training_state
 
 
 def test_callbacks_get_sb3_s_locals_logs_and_episode_buffer(tmp_path):

@@ -6,8 +6,9 @@ import pickle
 
 import numpy as np
 import pytest
+from gymnasium import spaces
 
-from robust_options.algos.buffers import MultiTaskReplayBuffer
+from robust_options.algos.buffers import CompactDictReplayBuffer, CompactReplayBuffer, MultiTaskReplayBuffer
 from robust_options.envs.rooms import RoomsEnv
 
 
@@ -262,3 +263,82 @@ def test_a_pickled_buffer_holds_only_its_written_rows_and_comes_back_identical(r
     assert again.full and again.pos == small.pos
     for old, new in zip(small._row_arrays(), again._row_arrays()):
         np.testing.assert_array_equal(new, old)
+
+
+def feed_sb3(buffer, steps: int, seed: int = 0) -> None:
+    """Add ``steps`` random transitions to an SB3 (Dict)ReplayBuffer of one env."""
+    rng = np.random.default_rng(seed)
+
+    def observation():
+        if isinstance(buffer.observation_space, spaces.Dict):
+            return {k: rng.normal(size=(1, *s.shape)).astype(np.float32) for k, s in buffer.observation_space.items()}
+        return rng.normal(size=(1, 3)).astype(np.float32)
+
+    for t in range(steps):
+        done = np.array([t % 7 == 6])
+        infos = [{"TimeLimit.truncated": bool(t % 14 == 13)}]
+        buffer.add(observation(), observation(), rng.uniform(-1, 1, (1, 2)), rng.normal(size=1), done, infos)
+
+
+SB3_SPACES = {
+    "dict": spaces.Dict({"observation": spaces.Box(-1, 1, (3,)), "subtask": spaces.Box(0, 1, (4,))}),
+    "box": spaces.Box(-1, 1, (3,)),
+}
+
+
+@pytest.mark.parametrize(
+    "cls, kind, optimize",
+    [(CompactDictReplayBuffer, "dict", False), (CompactReplayBuffer, "box", False), (CompactReplayBuffer, "box", True)],
+)
+def test_sb3_buffers_pickle_only_their_written_rows_and_come_back_identical(cls, kind, optimize):
+    def make(size):
+        kwargs = dict(optimize_memory_usage=True, handle_timeout_termination=False) if optimize else {}
+        return cls(size, SB3_SPACES[kind], spaces.Box(-1, 1, (2,)), device="cpu", **kwargs)
+
+    def arrays(b):
+        def flat(value):
+            return list(value.values()) if isinstance(value, dict) else [value]
+
+        names = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+        return [a for name in names if getattr(b, name, None) is not None for a in flat(getattr(b, name))]
+
+    buffer = make(50_000)
+    feed_sb3(buffer, 300)
+    data = pickle.dumps(buffer)
+    assert len(data) < 300 * 200 < sum(a.nbytes for a in arrays(buffer)) / 10  # about 300 rows, not 50,000
+    restored = pickle.loads(data)
+    assert (restored.pos, restored.full, restored.buffer_size) == (300, False, 50_000)
+    for old, new in zip(arrays(buffer), arrays(restored), strict=True):
+        assert new.shape == old.shape and new.dtype == old.dtype
+        np.testing.assert_array_equal(new, old)
+    np.random.seed(5)  # noqa: NPY002
+    before = buffer.sample(16)
+    np.random.seed(5)  # noqa: NPY002
+    after = restored.sample(16)
+    np.testing.assert_array_equal(before.rewards.numpy(), after.rewards.numpy())
+    np.testing.assert_array_equal(before.dones.numpy(), after.dones.numpy())
+    for b in (buffer, restored):
+        feed_sb3(b, 200, seed=1)
+    for old, new in zip(arrays(buffer), arrays(restored), strict=True):
+        np.testing.assert_array_equal(new, old)
+    small = make(40)
+    feed_sb3(small, 90)
+    again = pickle.loads(pickle.dumps(small))
+    assert again.full and again.pos == small.pos
+    for old, new in zip(arrays(small), arrays(again), strict=True):
+        np.testing.assert_array_equal(new, old)
+
+
+def test_the_registry_s_sac_keeps_a_compact_buffer_unless_given_another():
+    import gymnasium as gym
+    from stable_baselines3.common.buffers import DictReplayBuffer
+
+    from robust_options.algos.registry import get_algorithm
+
+    make = get_algorithm("sac").make
+    model = make(gym.make("RobustRooms-v0"), seed=0, buffer_size=20_000, learning_starts=10)
+    assert type(model.replay_buffer) is CompactDictReplayBuffer
+    model.learn(40)
+    assert len(pickle.dumps(model.replay_buffer)) < 40 * 200
+    plain = make(gym.make("RobustRooms-v0"), seed=0, buffer_size=100, replay_buffer_class=DictReplayBuffer)
+    assert type(plain.replay_buffer) is DictReplayBuffer

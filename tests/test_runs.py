@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -326,24 +327,45 @@ class InterruptAfter(BaseCallback):
         return True
 
 
-def test_arosac_resumes_with_a_warning_that_it_is_not_exact(tmp_path):
+@pytest.mark.parametrize("algo", ["arosac", "naive"])
+def test_arosac_and_its_baselines_resume_exactly_from_an_iteration_end(tmp_path, algo):
     hyperparameters = dict(TINY, learning_starts=20, steps_per_iteration=40, n_rollouts=2, backend="sequential")
+    if algo == "naive":
+        hyperparameters.pop("n_rollouts")
     settings = dict(hyperparameters=hyperparameters, steps=330, eval_freq=120, checkpoint_freq=120)
     with pytest.raises(KeyboardInterrupt):
-        train_run(config(tmp_path / "r", "arosac", **settings), callbacks=[InterruptAfter(250)], log=None)
+        train_run(config(tmp_path / "r", algo, **settings), callbacks=[InterruptAfter(250)], log=None)
     stopped = json.loads((tmp_path / "r" / "run.json").read_text())
     assert stopped["status"] == "interrupted" and stopped["latest_checkpoint"] is not None
-    with pytest.warns(RuntimeWarning, match="not exactly as an uninterrupted run"):
-        run = train_run(config(tmp_path / "r", "arosac", **settings), resume=True, log=None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        run = train_run(config(tmp_path / "r", algo, **settings), resume=True, log=None)
     assert run["status"] == "finished" and run["num_timesteps"] >= 330
-    assert run["resumed"][0]["exact"] is False and run["resumed"][0]["from_steps"] == stopped["latest_checkpoint"]
+    assert run["resumed"][0]["exact"] is True and run["resumed"][0]["from_steps"] == stopped["latest_checkpoint"]
+    # The subtask SACs' step counters come back: rebuilt at 0, they acted at random for another
+    # learning_starts steps and the second iteration differed.
+    train_run(config(tmp_path / "reference", algo, **settings), log=None)
+    assert eval_rows(tmp_path / "r") == eval_rows(tmp_path / "reference")
+    assert same_parameters(parameters(tmp_path / "r", algo), parameters(tmp_path / "reference", algo))
     steps = [int(r["timesteps"]) for r in eval_rows(tmp_path / "r")]
-    assert steps == sorted(set(steps))  # no row twice
     # Evaluations and checkpoints wait for the end of the iteration whose networks they hold.
-    model = get_algorithm("arosac").load(str(tmp_path / "r" / "model.zip"))
+    model = get_algorithm(algo).load(str(tmp_path / "r" / "model.zip"))
     ends = {record["num_timesteps"] for record in model.iteration_log}
     saved = {int(path.name.split("_")[1]) for path in (tmp_path / "r" / "checkpoints").glob("model_*_steps.zip")}
     assert len(steps) >= 2 and set(steps) <= ends and saved and saved <= ends
+
+
+def test_a_model_that_does_not_say_it_saves_all_its_state_resumes_with_a_warning(tmp_path, monkeypatch):
+    from robust_options.algos.arosac import AROSAC
+
+    hyperparameters = dict(TINY, learning_starts=20, steps_per_iteration=40, n_rollouts=0, backend="sequential")
+    settings = dict(hyperparameters=hyperparameters, steps=250, eval_freq=0, checkpoint_freq=120)
+    with pytest.raises(KeyboardInterrupt):
+        train_run(config(tmp_path / "r", "arosac", **settings), callbacks=[InterruptAfter(130)], log=None)
+    monkeypatch.setattr(AROSAC, "saves_all_training_state", False)
+    with pytest.warns(RuntimeWarning, match="maybe not exactly as an uninterrupted run"):
+        run = train_run(config(tmp_path / "r", "arosac", **settings), resume=True, log=None)
+    assert run["status"] == "finished" and run["resumed"][0]["exact"] is False
 
 
 def test_resume_may_raise_steps_keeping_the_run_s_default_frequencies(tmp_path):

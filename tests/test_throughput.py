@@ -197,7 +197,8 @@ def test_precision_arguments():
     assert resolve_precision("auto", "cpu", 2) == "fp32"  # Rooms: too narrow for bf16 to pay
     assert resolve_precision("auto", "cpu", 1081) == ("bf16" if fast_bf16_available("cpu") else "fp32")
     assert resolve_precision("fp32", "cpu", 1081) == "fp32"
-    assert small_rosac().precision == "fp32" and small_rosac().policy.precision == "fp32"  # the default
+    # The default: "auto", fp32 on Rooms' 2 features.
+    assert small_rosac().precision == "auto" and small_rosac().policy.precision == "fp32"
     with pytest.raises(ValueError, match="net_arch"):
         small_rosac(precision="bf16", policy_kwargs=dict(net_arch=[]))
     assert default_threads() >= 1

@@ -25,9 +25,11 @@ generator states and the action space's generator (SB3's warm-up actions). Resum
 it and calls ``learn(..., reset_num_timesteps=False)``, so a resumed run takes the same actions,
 samples the same batches and writes the same evaluation rows and parameters as an uninterrupted
 one, on CPU (``tests/test_runs.py`` checks equality). For AROSAC, DAGGER and NAIVE a checkpoint is
-saved after a whole iteration, but it cannot hold their per-subtask SAC learners (replay buffers,
-optimizers), which live in the workers: a resumed run restarts them from the saved weights, so it
-differs from an uninterrupted one; ``train_run`` warns and records ``"exact": false`` in ``resumed``.
+saved after a whole iteration (``model.at_resumable_point``), with every subtask SAC's replay
+buffer, optimiser states and step counters, and resumes exactly too; so do MADDPG and PAIRED. A
+model that does not say it saves all its training state (``saves_all_training_state``: an
+AROSAC-family model saved before 2026-12-21, another package's algorithm) resumes with a warning
+and ``"exact": false`` in ``resumed``.
 
 **Ctrl-C** (SIGINT, when ``train_run`` runs in the main thread): the first one finishes the current
 step, saves a checkpoint there (if checkpoints are on), ``model.zip``, sets ``status`` to
@@ -730,9 +732,9 @@ def train_run(
                 model.get_env().envs = pickle.loads(state["envs"])
             elif not getattr(model, "saves_all_training_state", False):
                 message = (
-                    f"resume: {spec.name} continues from the checkpoint at {steps} steps, but not exactly as an "
-                    "uninterrupted run would: its per-subtask SAC learners (their replay buffers and optimizers) "
-                    "live in its workers, which checkpoints do not hold, so they restart from the saved weights"
+                    f"resume: {spec.name} continues from the checkpoint at {steps} steps, but maybe not exactly "
+                    "as an uninterrupted run would: the model does not say that its checkpoint holds all its "
+                    "training state (saves_all_training_state)"
                 )
                 warnings.warn(message, RuntimeWarning, stacklevel=2)
                 run["resumed"][-1]["exact"] = False

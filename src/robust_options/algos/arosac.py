@@ -148,7 +148,13 @@ class EnvFactory:
             spec = env.get_attr("spec", indices=[0])[0]
             if spec is None:
                 raise TypeError("env: a VecEnv other than DummyVecEnv needs registered envs (made by gym.make)")
-            return cls(env_id=spec.id, kwargs=dict(spec.kwargs))
+            # gym.make(id, max_episode_steps=N) keeps N out of spec.kwargs: the copies take the
+            # env's own cap (-1: lifted, as make(id, max_episode_steps=-1) did).
+            kwargs = dict(spec.kwargs)
+            if "max_episode_steps" not in kwargs:
+                cap = env.get_attr("max_episode_steps", indices=[0])[0]
+                kwargs["max_episode_steps"] = -1 if cap is None else int(cap)
+            return cls(env_id=spec.id, kwargs=kwargs)
         if not isinstance(env, gym.Env):
             raise TypeError(f"env must be an env id, a gymnasium env or a VecEnv, got {type(env).__name__}")
         get_multitask_env(env)
@@ -595,6 +601,19 @@ class AROSAC(BaseAlgorithm):
         assert self.ent_coef_values is not None
         states = getattr(self, "training_states", None) or [None] * self.num_subtasks
         return [(float(self.ent_coef_values[k]), states[k]) for k in range(self.num_subtasks)]
+
+    @property
+    def saves_all_training_state(self) -> bool:
+        """Whether a checkpoint :attr:`at_resumable_point` resumes exactly as the uninterrupted run goes on.
+
+        It holds the networks, D, the entropy coefficients, the iteration count and each subtask
+        SAC's optimiser states and step counters (``training_states``), and the replay buffers go
+        with it (``save_replay_buffer``); every iteration reseeds its SACs and starts fresh
+        episodes. False for a model saved before the step counters were kept (2026-12-21): its
+        SACs would count their ``learning_starts`` again.
+        """
+        states = getattr(self, "training_states", None) or []
+        return all(state is None or "num_timesteps" in state for state in states)
 
     @property
     def at_resumable_point(self) -> bool:

@@ -25,7 +25,7 @@ from typing import Any, cast
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
+from stable_baselines3.common.buffers import BaseBuffer, DictReplayBuffer, ReplayBuffer
 
 try:  # SB3 checks the buffer fits in memory where psutil is installed; so do we.
     import psutil
@@ -34,19 +34,31 @@ except ImportError:  # pragma: no cover
 
 from robust_options.envs.core import SubtaskFunctions
 
-__all__ = ["MultiTaskBatch", "MultiTaskReplayBuffer", "restore_unwritten_rows", "without_unwritten_rows"]
+__all__ = [
+    "CompactDictReplayBuffer",
+    "CompactReplayBuffer",
+    "MultiTaskBatch",
+    "MultiTaskReplayBuffer",
+    "WrittenRowsPickle",
+    "restore_unwritten_rows",
+    "without_unwritten_rows",
+]
 
 
 def without_unwritten_rows(state: dict[str, Any], rows: dict[str, int]) -> dict[str, Any]:
     """A copy of a buffer's ``__dict__`` whose arrays named in ``rows`` keep only their first ``rows[name]`` rows.
 
     Replay buffers allocate every row up front (SB3's default 1M rows are 8.6 GB per F1/10th buffer)
-    and checkpoints pickle them: a buffer's ``__getstate__`` cuts the rows never written.
+    and checkpoints pickle them: a buffer's ``__getstate__`` cuts the rows never written. An entry
+    that is a dict of arrays (``DictReplayBuffer``'s observations) is cut key by key.
     """
     state = dict(state)
     for name, count in rows.items():
-        if isinstance(state.get(name), np.ndarray):
-            state[name] = state[name][:count]
+        value = state.get(name)
+        if isinstance(value, np.ndarray):
+            state[name] = value[:count]
+        elif isinstance(value, dict):
+            state[name] = {key: array[:count] for key, array in value.items()}
     return state
 
 
@@ -55,12 +67,56 @@ def restore_unwritten_rows(state: dict[str, Any], names: Sequence[str], size: in
 
     The rows past the written ones are what the buffer allocates: ``fill`` (zeros by default).
     """
+
+    def grown(array: np.ndarray) -> np.ndarray:
+        if len(array) >= size:
+            return array
+        whole = np.full((size, *array.shape[1:]), fill, dtype=array.dtype)
+        whole[: len(array)] = array
+        return whole
+
     for name in names:
-        array = state.get(name)
-        if isinstance(array, np.ndarray) and len(array) < size:
-            whole = np.full((size, *array.shape[1:]), fill, dtype=array.dtype)
-            whole[: len(array)] = array
-            state[name] = whole
+        value = state.get(name)
+        if isinstance(value, np.ndarray):
+            state[name] = grown(value)
+        elif isinstance(value, dict):
+            state[name] = {key: grown(array) for key, array in value.items()}
+
+
+class WrittenRowsPickle:
+    """Mixin for SB3 replay buffers (``ReplayBuffer``, ``DictReplayBuffer``): pickle only the rows written.
+
+    Checkpoints (``save_replay_buffer``) then take the size of the data, not of ``buffer_size``;
+    the unpickled buffer has every row again (zeros past the written ones, as SB3 allocates) and
+    samples and continues as the original would.
+    """
+
+    _ROW_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+    buffer_size: int
+    pos: int
+    full: bool
+
+    def __getstate__(self) -> dict[str, Any]:
+        """The buffer's ``__dict__`` with its row arrays cut to the rows written."""
+        written = self.buffer_size if self.full else self.pos
+        rows = dict.fromkeys(self._ROW_ARRAYS, written)
+        if getattr(self, "optimize_memory_usage", False) and not self.full:
+            rows["observations"] = min(written + 1, self.buffer_size)  # the last next observation lies at pos
+        return without_unwritten_rows(self.__dict__, rows)
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Grow the row arrays back to ``buffer_size`` rows."""
+        restore_unwritten_rows(state, self._ROW_ARRAYS, state["buffer_size"])
+        self.__dict__.update(state)
+
+
+class CompactReplayBuffer(WrittenRowsPickle, ReplayBuffer):
+    """SB3's ``ReplayBuffer`` whose pickles (checkpoints) hold only the rows written."""
+
+
+class CompactDictReplayBuffer(WrittenRowsPickle, DictReplayBuffer):
+    """SB3's ``DictReplayBuffer`` whose pickles (checkpoints) hold only the rows written."""
 
 
 @dataclass

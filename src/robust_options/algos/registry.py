@@ -62,6 +62,11 @@ def get_algorithm(name: str) -> AlgorithmSpec:
 def _make_sac(env: Any, *, seed: int | None = None, verbose: int = 0, **kwargs: Any) -> Any:
     from stable_baselines3 import SAC
 
+    from robust_options.algos.buffers import CompactDictReplayBuffer
+
+    # SB3's own DictReplayBuffer pickles all buffer_size rows into every checkpoint (8.7 GB on
+    # F1/10th, however few were written); this one only the rows written.
+    kwargs.setdefault("replay_buffer_class", CompactDictReplayBuffer)
     return SAC("MultiInputPolicy", env, seed=seed, verbose=verbose, **kwargs)
 
 

@@ -187,13 +187,13 @@ class ROSAC(OffPolicyAlgorithm):
             with them; see the module docstring), ``True`` or ``False``.
         adversary_sync_freq: with envs in other processes (``SubprocVecEnv``), the adversary uses a
             snapshot of the values, refreshed every this many env steps.
-        precision: matmul precision of the first layers while training: ``"fp32"`` (default),
-            ``"bf16"`` (float32 weights, gradients, optimiser state, losses and targets; only the
-            products with the wide observation are bfloat16), or ``"auto"``: bf16 where the
-            device multiplies bfloat16 natively and the observation has at least 256 features
-            (F1/10th), else fp32 (see :func:`~robust_options.algos.policies.resolve_precision`).
-            Acting is always float32. The default stays fp32 until bf16 is shown to learn
-            F1/10th as well (``benchmarks/bench_precision.py``).
+        precision: matmul precision of the first layers while training: ``"auto"`` (default):
+            bf16 where the device multiplies bfloat16 natively and the observation has at least
+            256 features (F1/10th), else fp32 (see
+            :func:`~robust_options.algos.policies.resolve_precision`); ``"fp32"``; or ``"bf16"``
+            (float32 weights, gradients, optimiser state, losses and targets; only the products
+            with the wide observation are bfloat16). Acting is always float32. On F1/10th bf16
+            learns as float32 does, about 1.7x faster (``docs/rosac.md``, Precision).
         update_schedule: ``"every_step"``: every gradient step updates every subtask (each on
             its own ``batch_size`` rows) once SB3's ``learning_starts`` env steps have passed.
             ``"per_subtask"``: the authors' schedule (keyshor/rosac, ``hybrid_gym/rl/sac/masac.py``,
@@ -242,7 +242,7 @@ class ROSAC(OffPolicyAlgorithm):
         adversary_epsilon: float = 0.15,
         relabel: bool | str = "auto",
         adversary_sync_freq: int = 1_000,
-        precision: str = "fp32",
+        precision: str = "auto",
         update_schedule: str = "every_step",
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,

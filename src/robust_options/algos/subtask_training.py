@@ -47,7 +47,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 
 from robust_options._validation import subtask_index
-from robust_options.algos.buffers import restore_unwritten_rows, without_unwritten_rows
+from robust_options.algos.buffers import WrittenRowsPickle
 from robust_options.algos.policies import MultiTaskPolicy, StackedLinear
 from robust_options.envs.core import get_multitask_env
 from robust_options.envs.wrappers import SubtaskMDP
@@ -304,7 +304,7 @@ class FrozenValue:
 # --------------------------------------------------------------------------------------------
 
 
-class SubtaskReplayBuffer(ReplayBuffer):
+class SubtaskReplayBuffer(WrittenRowsPickle, ReplayBuffer):
     """SB3's ``ReplayBuffer`` that remembers each stored completion's plain reward and candidates.
 
     With ``store_completions`` (AROSAC), :meth:`relabel_completions` recomputes the reward of every
@@ -342,23 +342,6 @@ class SubtaskReplayBuffer(ReplayBuffer):
         values = np.where(allowed, value.batch_candidate_values(candidates, generator), np.inf).min(axis=1)
         self.rewards[positions, 0] = (plain + gamma * values).astype(np.float32)
         return len(positions)
-
-    def __getstate__(self) -> dict[str, Any]:
-        """Pickle only the rows written (checkpoints and the worker pipes pickle the buffer; see
-        :func:`~robust_options.algos.buffers.without_unwritten_rows`)."""
-        written = self.buffer_size if self.full else self.pos
-        rows = dict.fromkeys(_ROW_ARRAYS, written)
-        if self.optimize_memory_usage and not self.full:  # the last next observation lies one row past pos
-            rows["observations"] = min(written + 1, self.buffer_size)
-        return without_unwritten_rows(self.__dict__, rows)
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        """Grow the arrays back to ``buffer_size`` rows (zeros past the written ones, as SB3 allocates)."""
-        restore_unwritten_rows(state, _ROW_ARRAYS, state["buffer_size"])
-        self.__dict__.update(state)
-
-
-_ROW_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
 
 # --------------------------------------------------------------------------------------------
@@ -472,6 +455,10 @@ class TrainResult:
     transitions: IterationSteps | None = None
 
 
+# The SB3 SAC counters that persist across iterations (what a resumed trainer takes back).
+_COUNTERS = ("num_timesteps", "_n_updates", "_episode_num")
+
+
 class SubtaskTrainer:
     """One subtask's SAC on its subtask MDP, kept for the whole run (networks, optimisers, buffer).
 
@@ -483,7 +470,7 @@ class SubtaskTrainer:
         value: the :class:`FrozenValue` the robust bonus reads (shared by a worker's trainers).
         seed: seeds the SAC's construction (its random initial networks are then overwritten).
         ent_coef: the entropy coefficient to resume from (a tuned one, ``ent_coef="auto"``); ``None``: SAC's start.
-        training_state: a :meth:`training_state` to resume from (the optimisers' states).
+        training_state: a :meth:`training_state` to resume from (the optimisers' states, the step counters).
     """
 
     def __init__(
@@ -549,6 +536,11 @@ class SubtaskTrainer:
         model.critic.optimizer.load_state_dict(training_state["critic"])
         if model.ent_coef_optimizer is not None and training_state.get("ent_coef") is not None:
             model.ent_coef_optimizer.load_state_dict(training_state["ent_coef"])
+        # learning_starts and train_freq count the SAC's own steps across iterations: a rebuilt SAC
+        # at 0 would act at random and not train for learning_starts more steps.
+        for name in _COUNTERS:
+            if name in training_state:
+                setattr(model, name, int(training_state[name]))
 
     def set_ent_coef(self, ent_coef: float) -> None:
         """Set the SAC's entropy coefficient (the start of a tuned one, or a fixed one)."""
@@ -560,12 +552,13 @@ class SubtaskTrainer:
             model.ent_coef_tensor = th.tensor(float(ent_coef), device=model.device)
 
     def training_state(self) -> dict[str, Any]:
-        """The optimisers' states (actor, critic, entropy coefficient), to save and resume from."""
+        """The optimisers' states (actor, critic, entropy coefficient) and the SAC's step counters, to resume from."""
         model = self.model
         return {
             "actor": model.actor.optimizer.state_dict(),
             "critic": model.critic.optimizer.state_dict(),
             "ent_coef": None if model.ent_coef_optimizer is None else model.ent_coef_optimizer.state_dict(),
+            **{name: int(getattr(model, name)) for name in _COUNTERS},
         }
 
     def _iteration_steps(self, steps: int) -> IterationSteps:
