@@ -11,6 +11,7 @@ import sys
 
 import pytest
 
+from cli_runner import run_cli
 from robust_options.algos.registry import ALGORITHMS, AlgorithmSpec
 from robust_options.cli import SHORT_ENV_NAMES, main, parse_assignment
 
@@ -35,16 +36,6 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
-
-
-def run_cli(argv, capsys):
-    """Run ``main(argv)``; return (exit code, stdout, stderr)."""
-    try:
-        code = main(argv)
-    except SystemExit as exit_:
-        code = exit_.code
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.mark.parametrize("command", [[], ["train"], ["evaluate"], ["plot"], ["list"]])

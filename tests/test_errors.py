@@ -11,10 +11,10 @@ import pytest
 import torch
 from stable_baselines3 import SAC
 
+from cli_runner import run_cli
 from robust_options.algos.arosac import AROSAC, DAGGER
 from robust_options.algos.registry import get_algorithm
 from robust_options.algos.rosac import ROSAC, ROSAC_a
-from robust_options.cli import main
 from robust_options.eval.evaluate import evaluate
 
 SMALL = dict(buffer_size=200, learning_starts=10, batch_size=8, policy_kwargs={"net_arch": [8]})
@@ -175,15 +175,6 @@ def test_non_numeric_actions_raise_the_documented_value_error(action):
 
 
 # ---------------------------------------------------------------------------------- the CLI: never a traceback
-def run_cli(argv, capsys):
-    try:
-        code = main(argv)
-    except SystemExit as exit_:
-        code = exit_.code
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     """A run folder holding an untrained SAC model (evaluate only needs run.json and model.zip)."""
