@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import ast
 import json
-import os
 import statistics
 import sys
 from pathlib import Path
@@ -35,6 +34,7 @@ from typing import Any
 from stable_baselines3.common.callbacks import BaseCallback
 
 import robust_options
+from robust_options._io import write_report
 from robust_options.algos.policies import default_threads
 from robust_options.eval.plots import load_eval_csv, plot_learning_curves
 from robust_options.runs import RunConfig, latest_checkpoint, run_status, train_run
@@ -201,11 +201,7 @@ def report(args: argparse.Namespace) -> dict[str, Any]:
             results / "f110_rosac.png",
             title=f"ROSAC on RobustF110-v0 (tasks of {args.length}, seeds {sorted(runs)})",
         )
-    for suffix, text in ((".json", json.dumps(result, indent=2) + "\n"), (".md", "\n".join(lines) + "\n")):
-        path = results / f"f110_rosac{suffix}"
-        tmp = path.with_suffix(suffix + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+    write_report(results / "f110_rosac", result, "\n".join(lines))
     print("\n".join(lines))
     return result
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import sys
 import time
@@ -25,6 +24,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 import robust_options
+from robust_options._io import write_report
 from robust_options.algos import ROSAC
 from robust_options.eval import evaluate
 
@@ -125,12 +125,7 @@ def main() -> None:
             f"- {p}: final success {s['final_success_mean']}, subtasks {s['final_subtasks_mean']}, "
             f"{s['train_seconds_mean']} s of training"
         )
-    RESULTS.mkdir(exist_ok=True)
-    for suffix, text in ((".json", json.dumps(result, indent=2) + "\n"), (".md", "\n".join(lines) + "\n")):
-        path = RESULTS / f"precision_{args.env}{args.tag}{suffix}"
-        tmp = path.with_suffix(suffix + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+    write_report(RESULTS / f"precision_{args.env}{args.tag}", result, "\n".join(lines))
     print("\n".join(lines))
 
 

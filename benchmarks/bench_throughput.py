@@ -56,6 +56,7 @@ from stable_baselines3.common.utils import polyak_update
 from torch.autograd.graph import increment_version
 
 import robust_options
+from robust_options._io import write_report
 from robust_options.algos import ROSAC
 from robust_options.algos.buffers import MultiTaskReplayBuffer
 from robust_options.algos.policies import MultiTaskCritic, MultiTaskPolicy, fast_bf16_available
@@ -320,11 +321,7 @@ def main() -> None:
         + ", ".join(f"{k}: {v}" for k, v in result["gather_ms_f110_batch_640"].items()),
         "",
     ]
-    for suffix, text in ((".json", json.dumps(result, indent=2) + "\n"), (".md", "\n".join(lines) + "\n")):
-        path = RESULTS / f"{stem}{suffix}"
-        tmp = path.with_suffix(suffix + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+    write_report(RESULTS / stem, result, "\n".join(lines))
     print("\n".join(lines))
 
 

@@ -35,7 +35,7 @@ import numpy as np
 import torch as th
 
 import robust_options  # noqa: F401  (registers the envs)
-from robust_options._io import atomic_write, write_json_atomic
+from robust_options._io import atomic_write, write_report
 from robust_options.algos.rosac import ROSAC
 from robust_options.envs.f110.segments import F110_SUBTASKS, SEGMENTS
 
@@ -277,11 +277,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     result["wall_s"] = time.perf_counter() - start
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out.with_suffix(".json"), result)
-    with atomic_write(out.with_suffix(".md")) as handle:
-        handle.write(markdown(result))
-    plot_crashes(result["long_tasks"], out.with_suffix(".png"))
+    write_report(out, result, markdown(result))
+    plot_crashes(result["long_tasks"], out.parent / f"{out.name}.png")
     print(markdown(result))
     return 0
 
