@@ -239,6 +239,27 @@ def test_a_finished_run_of_another_plan_is_refused(tmp_path, monkeypatch):
     assert not (tmp_path / "sweep" / "sweep.json").exists()  # the refused call wrote nothing
 
 
+def test_the_manifest_lists_a_sweep_s_runs_when_it_ends_whatever_another_sweep_wrote(tmp_path, monkeypatch):
+    import robust_options.experiments as experiments
+    from robust_options.experiments.sweep import SweepResult, write_manifest
+
+    _fake_run_layer(monkeypatch)
+    spec_path = write_spec(tmp_path, TINY)
+    spec, out = load_spec(spec_path), tmp_path / "sweep"
+
+    def with_a_second_sweep(runs, out_, **kwargs):
+        # A sweep of another method writes sweep.json before this one's run folders exist.
+        write_manifest(spec, plan(spec, out_, methods=["naive"]), out_)
+        for run in runs:
+            execute_run(run.config)
+        return SweepResult()
+
+    monkeypatch.setattr(experiments, "run_sweep", with_a_second_sweep)
+    _, summary = reproduce(spec_path, out, methods=["rosac"], echo=None)
+    assert [run["key"] for run in json.loads((out / "sweep.json").read_text())["runs"]] == ["rosac"]
+    assert summary["methods"]["rosac"]["runs"] == {"0": "finished"}
+
+
 def test_a_worker_interrupts_its_run_when_the_sweep_dies():
     from robust_options.experiments._worker import watch_parent
 

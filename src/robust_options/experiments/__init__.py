@@ -92,16 +92,19 @@ def reproduce(
     for run in runs:  # refuse a folder holding another run before anything is written
         if run_status(run.out) == "finished":
             check_finished(run)
-    write_manifest(
-        spec,
-        runs,
-        out,
+    details = dict(
         settings=settings,
         scale=scale,
         budgets=[max(1, round(budget * scale)) for budget in spec.budgets],
         seeds=seeds or spec.seeds,
         methods=list(dict.fromkeys(run.method for run in runs)),
     )
-    result = run_sweep(runs, out, backend=backend, workers=workers, ray_address=ray_address, echo=echo)
+    write_manifest(spec, runs, out, **details)
+    try:
+        result = run_sweep(runs, out, backend=backend, workers=workers, ray_address=ray_address, echo=echo)
+    finally:
+        # Another sweep into out (other --methods) may have rewritten sweep.json meanwhile, keeping
+        # only the runs whose folders existed then: list this sweep's runs again, however far it got.
+        write_manifest(spec, runs, out, **details)
     summary = aggregate(out)
     return result, summary
