@@ -314,6 +314,10 @@ def test_tensorboard_forced_without_tensorboard_is_refused(tmp_path, monkeypatch
     assert run["logs"] == ["csv"]
 
 
+# AROSAC and its baselines in iterations of 40 steps per subtask, trained in the run's process.
+AROSAC_TINY = dict(TINY, learning_starts=20, steps_per_iteration=40, backend="sequential")
+
+
 class InterruptAfter(BaseCallback):
     """Raise KeyboardInterrupt once ``num_timesteps`` reaches ``steps`` (AROSAC counts whole iterations)."""
 
@@ -329,9 +333,7 @@ class InterruptAfter(BaseCallback):
 
 @pytest.mark.parametrize("algo", ["arosac", "naive"])
 def test_arosac_and_its_baselines_resume_exactly_from_an_iteration_end(tmp_path, algo):
-    hyperparameters = dict(TINY, learning_starts=20, steps_per_iteration=40, n_rollouts=2, backend="sequential")
-    if algo == "naive":
-        hyperparameters.pop("n_rollouts")
+    hyperparameters = dict(AROSAC_TINY, **({} if algo == "naive" else {"n_rollouts": 2}))
     settings = dict(hyperparameters=hyperparameters, steps=330, eval_freq=120, checkpoint_freq=120)
     with pytest.raises(KeyboardInterrupt):
         train_run(config(tmp_path / "r", algo, **settings), callbacks=[InterruptAfter(250)], log=None)
@@ -358,7 +360,7 @@ def test_arosac_and_its_baselines_resume_exactly_from_an_iteration_end(tmp_path,
 def test_a_model_that_does_not_say_it_saves_all_its_state_resumes_with_a_warning(tmp_path, monkeypatch):
     from robust_options.algos.arosac import AROSAC
 
-    hyperparameters = dict(TINY, learning_starts=20, steps_per_iteration=40, n_rollouts=0, backend="sequential")
+    hyperparameters = dict(AROSAC_TINY, n_rollouts=0)
     settings = dict(hyperparameters=hyperparameters, steps=250, eval_freq=0, checkpoint_freq=120)
     with pytest.raises(KeyboardInterrupt):
         train_run(config(tmp_path / "r", "arosac", **settings), callbacks=[InterruptAfter(130)], log=None)

@@ -91,15 +91,21 @@ class WrittenRowsPickle:
     samples and continues as the original would.
     """
 
-    _ROW_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+    #: The arrays with one entry per row.
+    _ROW_ARRAYS: tuple[str, ...] = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+    #: What the buffer allocates in a row array, where it is not 0.
+    _ROW_FILLS: dict[str, int] = {}
 
     buffer_size: int
     pos: int
     full: bool
 
+    def _rows_written(self) -> int:
+        return self.buffer_size if self.full else self.pos
+
     def __getstate__(self) -> dict[str, Any]:
         """The buffer's ``__dict__`` with its row arrays cut to the rows written."""
-        written = self.buffer_size if self.full else self.pos
+        written = self._rows_written()
         rows = dict.fromkeys(self._ROW_ARRAYS, written)
         if getattr(self, "optimize_memory_usage", False) and not self.full:
             rows["observations"] = min(written + 1, self.buffer_size)  # the last next observation lies at pos
@@ -107,7 +113,8 @@ class WrittenRowsPickle:
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         """Grow the row arrays back to ``buffer_size`` rows."""
-        restore_unwritten_rows(state, self._ROW_ARRAYS, state["buffer_size"])
+        for name in self._ROW_ARRAYS:
+            restore_unwritten_rows(state, [name], state["buffer_size"], fill=self._ROW_FILLS.get(name, 0))
         self.__dict__.update(state)
 
 
@@ -208,7 +215,7 @@ class _SubtaskRings:
         return sum(r.nbytes for r in self.rings) + self.member.nbytes + self.head.nbytes + self.count.nbytes
 
 
-class MultiTaskReplayBuffer(ReplayBuffer):
+class MultiTaskReplayBuffer(WrittenRowsPickle, ReplayBuffer):
     """Replay buffer for multi-task envs; see the module docstring.
 
     It subclasses SB3's ``ReplayBuffer`` so that ``save_replay_buffer``/``load_replay_buffer`` and
@@ -312,32 +319,29 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         arrays = (*self._row_arrays(), self.candidate_observations, self.candidate_allowed)
         return sum(a.nbytes for a in arrays) + self._index.nbytes
 
-    _ROW_ARRAY_NAMES = (
+    _ROW_ARRAYS = (
         "observations", "next_observations", "actions", "rewards", "subtasks", "terminals", "completed", "slots",
         "timeouts",
     )  # fmt: skip
+    _ROW_FILLS = {"slots": -1}  # no candidates
 
     def _row_arrays(self) -> tuple[np.ndarray, ...]:
         """The arrays with one entry per row (the candidate store and the index are not)."""
-        return tuple(getattr(self, name) for name in self._ROW_ARRAY_NAMES)
+        return tuple(getattr(self, name) for name in self._ROW_ARRAYS)
 
     def __getstate__(self) -> dict[str, Any]:
-        """Pickle only the rows written (and their index entries); see :func:`without_unwritten_rows`."""
-        written = self.buffer_size if self.full else self.pos
-        state = without_unwritten_rows(self.__dict__, dict.fromkeys(self._ROW_ARRAY_NAMES, written))
+        """Pickle only the rows written and their index entries (:class:`WrittenRowsPickle`)."""
+        state = super().__getstate__()
         del state["dones"]  # the same array as terminals
         index = state["_index"] = copy.copy(self._index)
-        index.member = index.member[:written]
+        index.member = index.member[: self._rows_written()]
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        """Grow the rows back to ``buffer_size`` (slots past the written rows are -1: no candidates)."""
-        size = state["buffer_size"]
-        restore_unwritten_rows(state, [n for n in self._ROW_ARRAY_NAMES if n != "slots"], size)
-        restore_unwritten_rows(state, ["slots"], size, fill=-1)
-        restore_unwritten_rows(vars(state["_index"]), ["member"], size)
-        state["dones"] = state["terminals"]
-        self.__dict__.update(state)
+        """Grow the rows and the index back to ``buffer_size``; ``dones`` is ``terminals`` again."""
+        restore_unwritten_rows(vars(state["_index"]), ["member"], state["buffer_size"])
+        super().__setstate__(state)
+        self.dones = self.terminals
 
     @property
     def relabel(self) -> bool:
