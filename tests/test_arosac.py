@@ -13,6 +13,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 import robust_options  # noqa: F401  (registers the envs)
 from robust_options.algos import AROSAC, DAGGER, NAIVE, MultiTaskPolicy
@@ -23,6 +24,7 @@ from robust_options.algos.subtask_training import (
     FrozenValue,
     PolicySpec,
     SubtaskReplayBuffer,
+    SubtaskSAC,
     SubtaskTrainer,
     TrainerConfig,
     load_multitask_weights,
@@ -81,6 +83,66 @@ def rooms_observations(n: int, seed: int = 0) -> dict[str, np.ndarray]:
 
 
 # ----------------------------------------------------------------------------- weights between SB3 and the stack
+class LinearExtractor(BaseFeaturesExtractor):
+    """A features extractor with weights (SB3's MlpPolicy has none: a Flatten)."""
+
+    def __init__(self, observation_space: spaces.Box) -> None:
+        super().__init__(observation_space, features_dim=8)
+        self.linear = th.nn.Linear(int(np.prod(observation_space.shape)), 8)
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return th.tanh(self.linear(observations))
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        dict(ent_coef=0.05),
+        dict(ent_coef="auto", target_update_interval=2, gradient_steps=2),
+        dict(ent_coef="auto_0.3", use_sde=True),
+        dict(ent_coef=0.05, share_features_extractor=True, net_arch_extractor=True),
+    ],
+    ids=["fixed", "auto", "sde", "shared-extractor"],
+)
+def test_the_subtask_sac_trains_bit_for_bit_as_sb3_sac(options):
+    """SubtaskSAC's cheaper update (frozen critics in the actor's loss, ...) changes no number."""
+    options = dict(options)
+    policy_kwargs: dict = dict(net_arch=[16, 16])
+    if options.pop("net_arch_extractor", False):  # an extractor with weights, shared by actor and critics
+        policy_kwargs.update(
+            share_features_extractor=options.pop("share_features_extractor"),
+            features_extractor_class=LinearExtractor,
+        )
+    models = []
+    for cls in (SAC, SubtaskSAC):
+        model = cls(
+            "MlpPolicy",
+            gym.make("Pendulum-v1"),
+            learning_starts=64,
+            batch_size=32,
+            policy_kwargs=policy_kwargs,
+            seed=3,
+            device="cpu",
+            **options,
+        )
+        model.learn(300)
+        models.append(model)
+    sb3, ours = models
+    assert ours._n_updates == sb3._n_updates > 200
+    for key, value in sb3.policy.state_dict().items():
+        assert th.equal(ours.policy.state_dict()[key], value), key
+    for name in ("actor", "critic"):
+        assert (
+            getattr(ours, name).optimizer.state_dict()["state"].keys()
+            == getattr(sb3, name).optimizer.state_dict()["state"].keys()
+        )
+    if sb3.log_ent_coef is not None:
+        assert th.equal(ours.log_ent_coef, sb3.log_ent_coef)
+    train_logs = {k: v for k, v in sb3.logger.name_to_value.items() if k.startswith("train/")}
+    assert train_logs and {k: ours.logger.name_to_value[k] for k in train_logs} == train_logs
+    assert all(param.requires_grad for param in ours.critic.parameters())
+
+
 def test_sb3_weights_fill_one_slice_of_the_multitask_policy():
     env = gym.make("RobustRooms-v0")
     spec = PolicySpec(env.observation_space, env.action_space, net_arch=[16, 16])

@@ -94,7 +94,12 @@ def _capped(function):
             bound.arguments[name] = _cap(name, bound.arguments.get(name))
         cfg = bound.arguments.get("cfg")
         if isinstance(cfg, dict):
-            bound.arguments["cfg"] = {key: _cap(key, v) if key in BUDGETS else v for key, v in cfg.items()}
+            # skrl's trainer closes its env from an atexit hook that logs, after pytest has closed the
+            # captured streams ("--- Logging error ---" at the end of the run): the test closes nothing.
+            bound.arguments["cfg"] = {
+                "close_environment_at_exit": False,
+                **{key: _cap(key, v) if key in BUDGETS else v for key, v in cfg.items()},
+            }
         return function(*bound.args, **bound.kwargs)
 
     return wrapper

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import warnings
 
 import gymnasium as gym
@@ -16,7 +17,9 @@ from robust_options.algos import ROSAC, ROSAC_a, default_threads
 from robust_options.algos.policies import (
     MultiTaskCritic,
     StackedLinear,
+    StackedMLP,
     _WideLinear,
+    clear_gradients,
     fast_bf16_available,
     resolve_precision,
 )
@@ -65,6 +68,43 @@ def test_wide_linear_gradients_pass_gradcheck_in_float64():
     out = _WideLinear.apply(x, a, weight, bias, weight.detach(), 2)
     xa = th.cat([x, a], -1).repeat(2, 1, 1)
     th.testing.assert_close(out, th.baddbmm(bias, xa, weight))
+
+
+@pytest.mark.parametrize("activation", [th.nn.ReLU, th.nn.Tanh, th.nn.ELU])
+def test_stacked_mlp_runs_its_layers_as_nn_sequential_does(activation):
+    """The MLP runs its layers itself (no module calls: Rooms' updates are per-call bound), from any layer on."""
+    th.manual_seed(0)
+    mlp = StackedMLP(3, 4, [8, 8], 1, activation)
+    x = th.randn(3, 5, 4)
+    for start in range(len(mlp.net)):
+        hidden = mlp.net[:start](x).detach().requires_grad_(True)
+        results = []
+        for forward in (functools.partial(mlp, start=start), mlp.net[start:]):
+            mlp.zero_grad()
+            hidden.grad = None
+            out = forward(hidden)
+            out.sum().backward()
+            results.append(
+                [out.detach(), hidden.grad.clone(), *(p.grad.clone() for p in mlp.parameters() if p.grad is not None)]
+            )
+        assert len(results[0]) == len(results[1])
+        for ours, sequential in zip(*results):
+            th.testing.assert_close(ours, sequential, rtol=0, atol=0)
+
+
+def test_clear_gradients_and_the_policy_device_are_what_torch_and_sb3_give():
+    from stable_baselines3.common.policies import BaseModel
+
+    model = small_rosac()
+    policy = model.policy
+    assert policy.device == BaseModel.device.fget(policy) == th.device("cpu")
+    optimizer = policy.critic.optimizer
+    optimizer.add_param_group({"params": [th.nn.Parameter(th.ones(2))]})
+    for group in optimizer.param_groups:
+        for param in group["params"]:
+            param.grad = th.ones_like(param)
+    clear_gradients(optimizer)
+    assert all(param.grad is None for group in optimizer.param_groups for param in group["params"])
 
 
 def f110_model(precision: str, **kwargs) -> ROSAC:

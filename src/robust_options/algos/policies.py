@@ -47,6 +47,7 @@ __all__ = [
     "MultiTaskPolicy",
     "StackedLinear",
     "StackedMLP",
+    "clear_gradients",
     "default_threads",
     "fast_bf16_available",
     "resolve_precision",
@@ -182,9 +183,27 @@ class StackedMLP(nn.Module):
         self.net = nn.Sequential(*layers)
         self.out_features = width
 
-    def forward(self, x: th.Tensor) -> th.Tensor:
-        """``(S, N, in) -> (S, N, out)``."""
-        return self.net(x)
+    def first_layer(self) -> nn.Module | None:
+        """The layer that reads the input (``None`` for an empty MLP)."""
+        return next(iter(self.net._modules.values()), None)
+
+    def forward(self, x: th.Tensor, start: int = 0) -> th.Tensor:
+        """``(S, N, in) -> (S, N, out)``, from layer ``start`` on (the critics apply their first layer themselves).
+
+        The layers are run one after another here, not through ``nn.Sequential`` and each module's
+        ``__call__``: on Rooms' small networks the per-call overhead, not the arithmetic, is the
+        cost of an update. Forward hooks on the layers are therefore not run.
+        """
+        for layer in tuple(self.net._modules.values())[start:]:
+            if isinstance(layer, StackedLinear):
+                x = layer.forward(x)
+            elif type(layer) is nn.ReLU and not layer.inplace:
+                x = th.relu(x)
+            elif type(layer) is nn.Tanh:
+                x = th.tanh(x)
+            else:
+                x = layer(x)
+        return x
 
 
 def standard_normal(shape: th.Size | tuple[int, ...], like: th.Tensor, generator: th.Generator | None) -> th.Tensor:
@@ -313,9 +332,9 @@ class MultiTaskCritic(nn.Module):
         features nor the weights need a gradient (the actor's loss) nothing flows back through it.
         """
         k, n, _ = features.shape
-        first: StackedLinear = self.q_networks.net[0]  # type: ignore[assignment]
+        first: StackedLinear = self.q_networks.first_layer()  # type: ignore[assignment]
         hidden = wide_linear(first, features, actions, repeats=self.n_critics)
-        return self.q_networks.net[1:](hidden).view(self.n_critics, k, n)
+        return self.q_networks(hidden, start=1).view(self.n_critics, k, n)
 
 
 def _parse_net_arch(net_arch: list[int] | dict[str, list[int]] | None) -> tuple[list[int], list[int]]:
@@ -419,6 +438,11 @@ class MultiTaskPolicy(BasePolicy):
         )
         return data
 
+    @property
+    def device(self) -> th.device:
+        """The device of the parameters (read off one layer; SB3's walks every parameter, twice an env step)."""
+        return self.actor.mu.weight.device
+
     def set_training_mode(self, mode: bool) -> None:
         """Put actor and critic in training or evaluation mode (the target stays in evaluation).
 
@@ -467,7 +491,7 @@ class MultiTaskPolicy(BasePolicy):
     def first_layers(self) -> list[StackedLinear]:
         """The layers that read the (wide) observation: first of the actor, the critics and the targets."""
         networks = (self.actor.latent, self.critic.q_networks, self.critic_target.q_networks)
-        return [net.net[0] for net in networks if len(net.net) and isinstance(net.net[0], StackedLinear)]
+        return [layer for layer in (net.first_layer() for net in networks) if isinstance(layer, StackedLinear)]
 
     # ------------------------------------------------------------------ features
     def features(self, observation: th.Tensor) -> th.Tensor:
@@ -514,6 +538,17 @@ class MultiTaskPolicy(BasePolicy):
     def forward(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         """Actions in ``[-1, 1]`` for a batch of Dict observations, each from its subtask's actor."""
         return self._predict(observation, deterministic=deterministic)
+
+
+def clear_gradients(optimizer: th.optim.Optimizer) -> None:
+    """``optimizer.zero_grad()`` (``set_to_none=True``) without its profiler scope and checks.
+
+    The same effect, every gradient of the optimiser's parameters set to ``None``; on Rooms'
+    small networks ``zero_grad``'s bookkeeping costs more than the step it prepares.
+    """
+    for group in optimizer.param_groups:
+        for param in group["params"]:
+            param.grad = None
 
 
 def default_threads() -> int:

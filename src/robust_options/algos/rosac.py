@@ -59,6 +59,7 @@ from robust_options.algos.policies import (
     MultiTaskCritic,
     MultiTaskPolicy,
     check_multitask_spaces,
+    clear_gradients,
     resolve_precision,
 )
 from robust_options.envs.core import Adversary, AdversaryContext
@@ -455,7 +456,7 @@ class ROSAC(OffPolicyAlgorithm):
                 ent_coef = self.log_ent_coef.detach().exp()
                 per_subtask = -(self.log_ent_coef.view(-1, 1) * (log_prob + target_entropy).detach()).mean(1)
                 ent_coef_loss = (per_subtask * weights).sum()
-                self.ent_coef_optimizer.zero_grad()
+                clear_gradients(self.ent_coef_optimizer)
                 ent_coef_loss.backward()
                 self.ent_coef_optimizer.step()
                 stats["ent_coef_loss"].append(per_subtask.detach())
@@ -466,7 +467,7 @@ class ROSAC(OffPolicyAlgorithm):
             target = self.robust_target(batch, ent_coef)
             q_values = self.critic(features, batch.actions)  # (n_critics, K, B)
             critic_per_subtask = 0.5 * (q_values - target.unsqueeze(0)).pow(2).mean(dim=2).sum(dim=0)
-            self.critic.optimizer.zero_grad()
+            clear_gradients(self.critic.optimizer)
             (critic_per_subtask * weights).sum().backward()
             self.critic.optimizer.step()
             stats["critic_loss"].append(critic_per_subtask.detach())
@@ -476,7 +477,7 @@ class ROSAC(OffPolicyAlgorithm):
                 param.requires_grad_(False)
             q_pi = self.critic(features, actions_pi).min(dim=0).values
             actor_per_subtask = (ent_coef.view(-1, 1) * log_prob - q_pi).mean(dim=1)
-            self.actor.optimizer.zero_grad()
+            clear_gradients(self.actor.optimizer)
             (actor_per_subtask * weights).sum().backward()
             self.actor.optimizer.step()
             for param in critic_params:
@@ -503,13 +504,13 @@ class ROSAC(OffPolicyAlgorithm):
 
     def _log_train_stats(self, stats: dict[str, list[th.Tensor]]) -> None:
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        for key, values in stats.items():
-            if not values:
-                continue
-            per_subtask = th.stack(values).mean(dim=0).cpu().numpy()
+        keys = [key for key, values in stats.items() if values]
+        # One (keys, K) table and one copy to the host for all of them: per call, not per key.
+        table = th.stack([th.stack(stats[key]).mean(dim=0) for key in keys]).cpu().numpy()
+        for key, per_subtask in zip(keys, table):
             self.logger.record(f"train/{key}", float(per_subtask.mean()))
-            for name, value in zip(self.subtask_names, per_subtask):
-                self.logger.record(f"train/{key}/{name}", float(value))
+            for name, value in zip(self.subtask_names, per_subtask.tolist()):
+                self.logger.record(f"train/{key}/{name}", value)
         for name, completions, choices in zip(self.subtask_names, self._completion_counts, self._choice_counts):
             self.logger.record(f"rollout/completions/{name}", int(completions))
             self.logger.record(f"rollout/adversary_choices/{name}", int(choices))

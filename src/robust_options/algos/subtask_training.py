@@ -32,7 +32,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -42,13 +42,14 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.utils import ConstantSchedule
+from stable_baselines3.common.utils import ConstantSchedule, polyak_update
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
+from torch.nn import functional as F
 
 from robust_options._validation import subtask_index
 from robust_options.algos.buffers import WrittenRowsPickle
-from robust_options.algos.policies import MultiTaskPolicy, StackedLinear
+from robust_options.algos.policies import MultiTaskPolicy, StackedLinear, clear_gradients
 from robust_options.envs.core import get_multitask_env
 from robust_options.envs.wrappers import SubtaskMDP
 
@@ -56,6 +57,7 @@ __all__ = [
     "FrozenValue",
     "IterationSteps",
     "SubtaskReplayBuffer",
+    "SubtaskSAC",
     "SubtaskTrainer",
     "SubtaskWeights",
     "TrainerConfig",
@@ -67,6 +69,111 @@ __all__ = [
 ]
 
 Layer = tuple[np.ndarray, np.ndarray]
+
+
+# --------------------------------------------------------------------------------------------
+# Each subtask's learner: SB3's SAC, with less work per update and the same numbers.
+# --------------------------------------------------------------------------------------------
+
+
+class SubtaskSAC(SAC):
+    """SB3's ``SAC`` whose updates compute the same numbers, bit for bit, with less work (each subtask's learner).
+
+    :meth:`train` is SB3's ``SAC.train`` (stable-baselines3 2.x) but for three things that change
+    no number:
+
+    * the critics' parameters do not require gradients while the actor's loss is differentiated.
+      SB3 computes the critics' weight gradients there too, and the critic's next ``zero_grad``
+      throws them away; on F1/10th they are two products over the 1,083 inputs of the critics'
+      first layers, about a tenth of an update;
+    * gradients are cleared by :func:`~robust_options.algos.policies.clear_gradients`, which sets
+      them to ``None`` as ``zero_grad()`` does, without its bookkeeping;
+    * the Polyak average is two multi-tensor operations over all target tensors, the per-element
+      multiply and add of SB3's ``polyak_update``.
+
+    ``tests/test_arosac.py`` checks that it trains to the same parameters and logs as SB3's ``SAC``.
+    """
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        """``gradient_steps`` updates of the critics, the actor and the entropy coefficient (SB3's order)."""
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers.append(self.ent_coef_optimizer)
+        self._update_learning_rate(optimizers)
+        critic_params: list[th.Tensor] = list(self.critic.parameters())
+        target_params: list[th.Tensor] = list(self.critic_target.parameters())
+        # What the critic's optimiser steps: a features extractor shared with the actor is not in it,
+        # and the actor's loss must still reach that one through the critics.
+        critic_own = [param for group in self.critic.optimizer.param_groups for param in group["params"]]
+        ent_coef_losses: list[float] = []
+        ent_coefs: list[float] = []
+        actor_losses: list[float] = []
+        critic_losses: list[float] = []
+        for gradient_step in range(gradient_steps):
+            assert self.replay_buffer is not None  # made by _setup_model
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+            if self.use_sde:
+                self.actor.reset_noise()
+            actions_pi, log_prob = self.actor.action_log_prob(replay_data.observations)
+            log_prob = log_prob.reshape(-1, 1)
+
+            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+                ent_coef = th.exp(self.log_ent_coef.detach())
+                target_entropy = cast(float, self.target_entropy)  # _setup_model resolved "auto"
+                ent_coef_loss = -(self.log_ent_coef * (log_prob + target_entropy).detach()).mean()
+                ent_coef_losses.append(ent_coef_loss.item())
+                clear_gradients(self.ent_coef_optimizer)
+                ent_coef_loss.backward()
+                self.ent_coef_optimizer.step()
+            else:
+                ent_coef = self.ent_coef_tensor
+            ent_coefs.append(ent_coef.item())
+
+            with th.no_grad():
+                next_actions, next_log_prob = self.actor.action_log_prob(replay_data.next_observations)
+                next_q_values = th.cat(self.critic_target(replay_data.next_observations, next_actions), dim=1)
+                next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
+                next_q_values = next_q_values - ent_coef * next_log_prob.reshape(-1, 1)
+                target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
+
+            current_q_values = self.critic(replay_data.observations, replay_data.actions)
+            critic_loss = 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
+            assert isinstance(critic_loss, th.Tensor)
+            critic_losses.append(critic_loss.item())
+            clear_gradients(self.critic.optimizer)
+            critic_loss.backward()
+            self.critic.optimizer.step()
+
+            # The actor's loss flows through the critics to the actions, never into their weights.
+            for param in critic_own:
+                param.requires_grad_(False)
+            try:
+                q_values_pi = th.cat(self.critic(replay_data.observations, actions_pi), dim=1)
+                min_qf_pi, _ = th.min(q_values_pi, dim=1, keepdim=True)
+                actor_loss = (ent_coef * log_prob - min_qf_pi).mean()
+                actor_losses.append(actor_loss.item())
+                clear_gradients(self.actor.optimizer)
+                actor_loss.backward()
+                self.actor.optimizer.step()
+            finally:
+                for param in critic_own:
+                    param.requires_grad_(True)
+
+            if gradient_step % self.target_update_interval == 0:
+                with th.no_grad():
+                    th._foreach_mul_(target_params, 1.0 - self.tau)
+                    th._foreach_add_(target_params, critic_params, alpha=self.tau)
+                    polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/ent_coef", np.mean(ent_coefs))
+        self.logger.record("train/actor_loss", np.mean(actor_losses))
+        self.logger.record("train/critic_loss", np.mean(critic_losses))
+        if ent_coef_losses:
+            self.logger.record("train/ent_coef_loss", np.mean(ent_coef_losses))
 
 
 # --------------------------------------------------------------------------------------------
@@ -499,7 +606,7 @@ class SubtaskTrainer:
         if robust:
             self.mdp.set_value(value)
         vec_env = DummyVecEnv([lambda: Monitor(self.mdp)])
-        self.model = SAC(
+        self.model = SubtaskSAC(
             "MlpPolicy",
             vec_env,
             learning_rate=config.learning_rate,

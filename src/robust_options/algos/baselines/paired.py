@@ -256,28 +256,16 @@ class PerSubtaskActorCritic(nn.Module):
         the advanced indexing, which cost more than the arithmetic on one row.
         """
         stacked = features.unsqueeze(0).expand(self.num_subtasks, *features.shape)
-        latent = _run_layers(self.latent.net, stacked)
-        mean = self.center + self.half_range * th.tanh(_run_layers([self.mean], latent))
+        latent = self.latent.forward(stacked)
+        mean = self.center + self.half_range * th.tanh(self.mean.forward(latent))
         if self.log_std is not None:
-            log_std = _run_layers([self.log_std], latent)
+            log_std = self.log_std.forward(latent)
         else:
             assert self.free_log_std is not None  # built with one or the other
             log_std = self.free_log_std.expand_as(mean)
         log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
-        value = _run_layers(self.value.net, stacked).squeeze(-1)
+        value = self.value.forward(stacked).squeeze(-1)
         return mean[subtask], log_std[subtask].exp(), value[subtask]
-
-
-def _run_layers(layers: Any, x: th.Tensor) -> th.Tensor:
-    """``layers`` (stacked linear layers and activations) applied in turn, as their modules would."""
-    for layer in layers:
-        if isinstance(layer, StackedLinear) and layer.compute_dtype is None:
-            x = th.baddbmm(layer.bias, x, layer.weight)  # StackedLinear.forward
-        elif isinstance(layer, nn.Tanh):
-            x = th.tanh(x)
-        else:
-            x = layer(x)
-    return x
 
 
 def _gaussian_log_prob(actions: th.Tensor, mean: th.Tensor, std: th.Tensor) -> th.Tensor:

@@ -1,0 +1,157 @@
+"""Training throughput of AROSAC's per-subtask learner: ``SubtaskSAC`` against SB3's ``SAC``.
+
+AROSAC, DAGGER and NAIVE train one SAC per subtask on its subtask MDP
+(``algos/subtask_training.py``). ``SubtaskSAC`` computes the same numbers as SB3's ``SAC``, bit for
+bit (``tests/test_arosac.py``), with less work per update. Both train here on the subtask MDP of
+subtask 0 (plain completion reward, the env's start states) with the paper's settings for the env
+(``AROSAC_HYPERPARAMETERS``: F1/10th [128, 128], batch 128, lr 1e-3, entropy 0.06; Rooms [64, 64],
+batch 100, lr 1e-2, entropy 0.05), one gradient step per env step, interleaved, ``--repeats``
+times ``--steps`` env steps after a warm-up past ``learning_starts``, one torch thread. The script
+checks that both end with identical weights.
+
+    python benchmarks/bench_subtask_sac.py                          # F1/10th and Rooms
+    python benchmarks/bench_subtask_sac.py --envs f110 --steps 100 --repeats 7
+
+The machine may be shared: only the ratios measured in one run mean anything.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import random
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3 import SAC
+
+import robust_options
+from robust_options._io import write_report
+from robust_options.algos.arosac import AROSAC_HYPERPARAMETERS
+from robust_options.algos.subtask_training import SubtaskSAC
+from robust_options.envs.wrappers import SubtaskMDP
+
+RESULTS = Path(__file__).resolve().parent / "results"
+ENVS = {"f110": "RobustF110-v0", "rooms": "RobustRooms-v0"}
+
+
+def make(cls: type[SAC], env_id: str, warmup: int) -> SAC:
+    """``cls`` on subtask 0's MDP of ``env_id`` with the paper's per-subtask settings, seed 0."""
+    paper = AROSAC_HYPERPARAMETERS[env_id]
+    mdp = SubtaskMDP(gym.make(env_id), 0, bonus="plain", start="naive")
+    return cls(
+        "MlpPolicy",
+        mdp,
+        learning_rate=paper["learning_rate"],
+        ent_coef=paper["ent_coef"],
+        batch_size=paper["batch_size"],
+        policy_kwargs=dict(net_arch=paper["net_arch"]),
+        learning_starts=warmup,
+        seed=0,
+        device="cpu",
+    )
+
+
+def global_rng_state() -> tuple[Any, ...]:
+    """The global random states SB3 draws from (Python, numpy: buffer sampling; torch: actions)."""
+    return random.getstate(), np.random.get_state(), th.get_rng_state()  # noqa: NPY002
+
+
+def set_global_rng_state(state: tuple[Any, ...]) -> None:
+    """Restore a :func:`global_rng_state`."""
+    random.setstate(state[0])
+    np.random.set_state(state[1])  # noqa: NPY002
+    th.set_rng_state(state[2])
+
+
+def throughput(env_id: str, steps: int, repeats: int, warmup: int) -> dict[str, Any]:
+    """Median env steps/s of SB3's SAC and SubtaskSAC, interleaved; and whether their weights agree.
+
+    Each model keeps its own copy of the global random states between its turns, so the
+    interleaved runs draw what two runs one after the other would, and can be compared bit for bit.
+    """
+    models, states = {}, {}
+    for name, cls in (("SB3 SAC", SAC), ("SubtaskSAC", SubtaskSAC)):
+        models[name] = make(cls, env_id, warmup)  # seeds the global generators
+        states[name] = global_rng_state()
+    samples: dict[str, list[float]] = {name: [] for name in models}
+    for repeat in range(repeats + 1):  # the first: the warm-up past learning_starts, not timed
+        for name, model in models.items():
+            set_global_rng_state(states[name])
+            start = time.perf_counter()
+            model.learn(warmup + 50 if repeat == 0 else steps, reset_num_timesteps=False)
+            elapsed = time.perf_counter() - start
+            states[name] = global_rng_state()
+            if repeat:
+                samples[name].append(steps / elapsed)
+                print(f"  {env_id} {name}: {samples[name][-1]:.1f} steps/s", flush=True)
+    sb3, ours = models.values()
+    identical = all(th.equal(ours.policy.state_dict()[k], v) for k, v in sb3.policy.state_dict().items())
+    medians = {name: statistics.median(v) for name, v in samples.items()}
+    per_repeat = [a / b for a, b in zip(samples["SubtaskSAC"], samples["SB3 SAC"])]
+    return {
+        "env": env_id,
+        "steps_per_repeat": steps,
+        "repeats": repeats,
+        "median_steps_per_second": {k: round(v, 1) for k, v in medians.items()},
+        "ratio": round(medians["SubtaskSAC"] / medians["SB3 SAC"], 3),
+        "median_ratio_within_repeat": round(statistics.median(per_repeat), 3),
+        "identical_weights": identical,
+        "samples": {k: [round(x, 1) for x in v] for k, v in samples.items()},
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", choices=sorted(ENVS), default=["f110", "rooms"])
+    parser.add_argument("--steps", type=int, default=100, help="env steps per repeat (F1/10th; Rooms x5)")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--warmup", type=int, default=400, help="env steps before the timing (learning_starts)")
+    parser.add_argument("--name", default="subtask_sac", help="stem of the results files (results/NAME.{json,md})")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    command = "python " + " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])
+    runs = {
+        name: throughput(ENVS[name], args.steps * (1 if name == "f110" else 5), args.repeats, args.warmup)
+        for name in args.envs
+    }
+    if not all(run["identical_weights"] for run in runs.values()):
+        sys.exit("SubtaskSAC and SB3's SAC ended with different weights")
+    result = {
+        "benchmark": "AROSAC's per-subtask learner: SubtaskSAC vs SB3 SAC, env steps/s, 1 gradient step per env step",
+        "command": command,
+        "machine": {"processor": platform.processor() or platform.machine(), "cpus": os.cpu_count()},
+        "torch": th.__version__,
+        "robust_options": robust_options.__version__,
+        "envs": runs,
+    }
+    lines = [
+        "# AROSAC's per-subtask learner: SubtaskSAC vs SB3's SAC",
+        "",
+        f"`{command}`: subtask 0's MDP, the paper's per-subtask settings, {args.repeats} interleaved repeats, "
+        "median env steps/s, one gradient step per env step, one torch thread. Both end with identical "
+        "weights (checked). The machine may have been shared: read the ratios.",
+        "",
+        "| env | SB3 SAC steps/s | SubtaskSAC steps/s | ratio (medians) | ratio (median per repeat) |",
+        "|---|---|---|---|---|",
+    ]
+    for run in runs.values():
+        rates = run["median_steps_per_second"]
+        lines.append(
+            f"| {run['env']} | {rates['SB3 SAC']} | {rates['SubtaskSAC']} | {run['ratio']:.2f}x "
+            f"| {run['median_ratio_within_repeat']:.2f}x |"
+        )
+    paths = write_report(RESULTS / args.name, result, "\n".join(lines))
+    print("\n".join(lines))
+    print("wrote", *paths)
+
+
+if __name__ == "__main__":
+    main()
