@@ -464,10 +464,13 @@ class TrainerConfig:
         bonus: ``"robust"`` (AROSAC) or ``"plain"`` (DAGGER, NAIVE).
         start: ``"env"`` (D mixed with the env's start distribution) or ``"naive"``.
         mix: probability that a reset draws from D.
-        learning_rate, batch_size, ent_coef, buffer_size, learning_starts, tau, gamma, train_freq,
-            gradient_steps, target_entropy: SB3 ``SAC``'s.
-        net_arch, activation_fn, n_critics: the networks (as the MultiTaskPolicy's).
-        optimizer_class, optimizer_kwargs: each SAC's optimiser (SB3's ``policy_kwargs``; ``None``: Adam).
+        learning_rate: SB3 ``SAC``'s, as are ``batch_size``, ``ent_coef``, ``buffer_size``,
+            ``learning_starts``, ``tau``, ``gamma``, ``train_freq``, ``gradient_steps`` and
+            ``target_entropy``.
+        net_arch: the networks' hidden sizes, as the MultiTaskPolicy's (so are ``activation_fn``
+            and ``n_critics``).
+        optimizer_class: each SAC's optimiser and ``optimizer_kwargs`` its arguments (SB3's
+            ``policy_kwargs``; ``None``: Adam).
         relabel_completions: recompute stored completion rewards with each new frozen value.
         env_completion_bonus: keep the env's completion bonus B in the rewards (``False``: B = 0
             in the subtask MDPs, as the authors' DAGGER and NAIVE).
