@@ -26,6 +26,10 @@ ratio to SAC measured in the same run. Configurations:
   ``torch.compile(dynamic=True)`` (the batch of completing rows varies); its compile time is
   reported apart (the warm-up).
 
+Every configuration has the cuts of Python calls per update of 2026-12-22 (``StackedMLP`` running its
+layers itself, ``clear_gradients``, the policy's ``device``, one host copy of the statistics): they
+change no number, and ``bench_ab.py`` measures them against the code before.
+
 Also: the replay-buffer gather of a batch (numpy fancy indexing vs ``torch.index_select``) on
 F1/10th rows, and bytes per buffer row beside SB3's ``DictReplayBuffer``.
 
