@@ -194,7 +194,8 @@ def test_budgets_are_capped_but_smaller_values_kept():
     assert capped(10**6) == (300, 4, 10**9)
     assert capped(50, n_episodes=2) == (50, 2, 10**9)
     trainer = _capped(lambda env, cfg=None: cfg)
-    assert trainer(None, cfg={"timesteps": 10**6, "headless": True}) == {"timesteps": 300, "headless": True}
+    capped_cfg = trainer(None, cfg={"timesteps": 10**6, "headless": True})
+    assert capped_cfg == {"timesteps": 300, "headless": True, "close_environment_at_exit": False}
 
 
 def test_the_site_builds_strictly(tmp_path):
