@@ -25,7 +25,7 @@ from robust_options.experiments import (
     reproduce,
     summarise,
 )
-from robust_options.experiments.aggregate import metric_at, read_curve
+from robust_options.experiments.aggregate import _figure_groups, metric_at, read_curve
 from robust_options.experiments.spec import _key_lines
 
 TINY = """\
@@ -273,13 +273,13 @@ def test_a_worker_interrupts_its_run_when_the_sweep_dies():
 COLUMNS = ["timesteps", "random_success_rate", "mcts_success_rate", "mcts_mean_subtasks_completed"]
 
 
-def write_eval(folder: Path, rows: list[list[object]]) -> None:
+def write_eval(folder: Path, rows: list[list[object]], status: str = "finished") -> None:
     folder.mkdir(parents=True, exist_ok=True)
     with (folder / "eval.csv").open("w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(COLUMNS)
         writer.writerows(rows)
-    (folder / "run.json").write_text(json.dumps({"status": "finished"}))
+    (folder / "run.json").write_text(json.dumps({"status": status}))
 
 
 def hand_made_sweep(out: Path) -> None:
@@ -287,7 +287,7 @@ def hand_made_sweep(out: Path) -> None:
     # A resumed run wrote step 200 twice: the last row wins. Its MCTS value at 100 was not evaluated.
     write_eval(out / "runs/a/seed1", [[100, 0.6, "", 3.0], [200, 0.1, 0.1, 0.0], [200, 0.8, 0.6, 4.0]])
     # Interrupted before its second evaluation: missing at budget 200 and its end is step 100.
-    write_eval(out / "runs/a/seed2", [[100, 1.0, 0.5, 5.0]])
+    write_eval(out / "runs/a/seed2", [[100, 1.0, 0.5, 5.0]], status="interrupted")
     write_eval(out / "runs/b/seed0", [[100, 0.5, 0.5, 2.5], [200, 0.7, 0.7, 3.5]])  # b's seed 1 never ran
     runs = [("a", seed) for seed in range(3)] + [("b", 0), ("b", 1)]
     manifest = {
@@ -339,11 +339,26 @@ def test_aggregation_of_hand_made_eval_files(tmp_path):
         "missing_seeds": [1],
     }
     assert b["runs"] == {"0": "finished", "1": "absent"}
+    assert report["figure_left_out"] == {"A": [2]}  # interrupted behind the others: not drawn
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved["methods"]["a"]["budgets"]["150"]["random_success_rate"]["n"] == 2
     markdown = (tmp_path / "summary.md").read_text()
     assert "| A | 0.50 ± 0.20 (n=2) | " in markdown and "- B: seeds [1] have no value at the end" in markdown
     assert (tmp_path / "figure.png").stat().st_size > 0 and (tmp_path / "figure.pdf").stat().st_size > 0
+
+
+def test_the_figure_draws_finished_runs_ending_at_different_steps_and_leaves_out_runs_behind():
+    """AROSAC-family runs end at their last iteration's end, not at one step for every seed."""
+
+    def curve(end):
+        return {"timesteps": np.array([100.0, end])}
+
+    groups, left_out = _figure_groups(
+        {"AROSAC": {0: curve(301), 1: curve(312), 2: curve(307)}, "ROSAC": {0: curve(300), 1: curve(150), 2: None}},
+        finished={"AROSAC": {0, 1, 2}, "ROSAC": {0}},
+    )
+    assert len(groups["AROSAC"]) == 3 and len(groups["ROSAC"]) == 1
+    assert left_out == {"ROSAC": [1]}
 
 
 def test_metric_at_and_read_curve_edge_cases(tmp_path):

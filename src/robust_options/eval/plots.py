@@ -230,7 +230,8 @@ def learning_curve_figure(
             if label not in labels:
                 handles.append(handle)
                 labels.append(label)
-    figure.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 6), frameon=False)
+    # Three to a row: six labels with seed counts in one row ran past a three-panel figure's edges.
+    figure.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 3), frameon=False)
     if title:
         figure.suptitle(title)
     return figure

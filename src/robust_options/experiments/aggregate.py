@@ -118,13 +118,17 @@ def summarise(
 
 def _figure_groups(
     curves: Mapping[str, Mapping[int, Mapping[str, np.ndarray] | None]],
+    finished: Mapping[str, set[int]] | None = None,
 ) -> tuple[dict[str, list[Mapping[str, np.ndarray]]], dict[str, list[int]]]:
-    """Per label, the runs drawn: those whose evaluations reach the method's furthest step.
+    """Per label, the runs drawn: the finished ones, and those whose evaluations reach the method's furthest step.
 
     The figure averages a method's seeds over the steps they all cover, so a seed still training
     (or interrupted) would cut every other seed's curve short; it is left out of the figure (and
     named in the summary) until it catches up. The summary's tables count it where it has values.
+    A finished run is always drawn: AROSAC, DAGGER and NAIVE end at their last iteration's end,
+    a little past the budget and not at the same step for every seed.
     """
+    finished = finished or {}
     groups: dict[str, list[Mapping[str, np.ndarray]]] = {}
     left_out: dict[str, list[int]] = {}
     for label, by_seed in curves.items():
@@ -132,8 +136,11 @@ def _figure_groups(
         if not present:
             continue
         furthest = max(float(curve["timesteps"][-1]) for curve in present.values())
-        groups[label] = [curve for curve in present.values() if float(curve["timesteps"][-1]) >= furthest]
-        behind = sorted(seed for seed, curve in present.items() if float(curve["timesteps"][-1]) < furthest)
+        done = finished.get(label, set())
+        behind = sorted(
+            seed for seed, curve in present.items() if float(curve["timesteps"][-1]) < furthest and seed not in done
+        )
+        groups[label] = [curve for seed, curve in present.items() if seed not in behind]
         if behind:
             left_out[label] = behind
     return groups, left_out
@@ -264,7 +271,11 @@ def aggregate(out: str | Path, *, budgets: Sequence[int] | None = None, figure: 
         "methods": methods,
     }
     if figure:
-        groups, left_out = _figure_groups({methods[key]["label"]: by_seed for key, by_seed in curves.items()})
+        finished = {
+            methods[key]["label"]: {int(seed) for seed, state in methods[key]["runs"].items() if state == "finished"}
+            for key in curves
+        }
+        groups, left_out = _figure_groups({methods[key]["label"]: by_seed for key, by_seed in curves.items()}, finished)
         if left_out:
             report["figure_left_out"] = left_out
         if groups:
