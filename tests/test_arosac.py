@@ -95,24 +95,20 @@ class LinearExtractor(BaseFeaturesExtractor):
 
 
 @pytest.mark.parametrize(
-    "options",
+    "options, shared_extractor",
     [
-        dict(ent_coef=0.05),
-        dict(ent_coef="auto", target_update_interval=2, gradient_steps=2),
-        dict(ent_coef="auto_0.3", use_sde=True),
-        dict(ent_coef=0.05, share_features_extractor=True, net_arch_extractor=True),
+        (dict(ent_coef=0.05), False),
+        (dict(ent_coef="auto", target_update_interval=2, gradient_steps=2), False),
+        (dict(ent_coef="auto_0.3", use_sde=True), False),
+        (dict(ent_coef=0.05), True),
     ],
     ids=["fixed", "auto", "sde", "shared-extractor"],
 )
-def test_the_subtask_sac_trains_bit_for_bit_as_sb3_sac(options):
+def test_the_subtask_sac_trains_bit_for_bit_as_sb3_sac(options, shared_extractor):
     """SubtaskSAC's cheaper update (frozen critics in the actor's loss, ...) changes no number."""
-    options = dict(options)
     policy_kwargs: dict = dict(net_arch=[16, 16])
-    if options.pop("net_arch_extractor", False):  # an extractor with weights, shared by actor and critics
-        policy_kwargs.update(
-            share_features_extractor=options.pop("share_features_extractor"),
-            features_extractor_class=LinearExtractor,
-        )
+    if shared_extractor:  # an extractor with weights, shared by actor and critics
+        policy_kwargs.update(share_features_extractor=True, features_extractor_class=LinearExtractor)
     models = []
     for cls in (SAC, SubtaskSAC):
         model = cls(

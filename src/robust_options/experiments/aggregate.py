@@ -118,7 +118,7 @@ def summarise(
 
 def _figure_groups(
     curves: Mapping[str, Mapping[int, Mapping[str, np.ndarray] | None]],
-    finished: Mapping[str, set[int]] | None = None,
+    finished: Mapping[str, set[int]],
 ) -> tuple[dict[str, list[Mapping[str, np.ndarray]]], dict[str, list[int]]]:
     """Per label, the runs drawn: the finished ones, and those whose evaluations reach the method's furthest step.
 
@@ -128,7 +128,6 @@ def _figure_groups(
     A finished run is always drawn: AROSAC, DAGGER and NAIVE end at their last iteration's end,
     a little past the budget and not at the same step for every seed.
     """
-    finished = finished or {}
     groups: dict[str, list[Mapping[str, np.ndarray]]] = {}
     left_out: dict[str, list[int]] = {}
     for label, by_seed in curves.items():
