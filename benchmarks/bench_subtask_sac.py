@@ -7,10 +7,12 @@ subtask 0 (plain completion reward, the env's start states) with the paper's set
 (``AROSAC_HYPERPARAMETERS``: F1/10th [128, 128], batch 128, lr 1e-3, entropy 0.06; Rooms [64, 64],
 batch 100, lr 1e-2, entropy 0.05), one gradient step per env step, interleaved, ``--repeats``
 times ``--steps`` env steps after a warm-up past ``learning_starts``, one torch thread. The script
-checks that both end with identical weights.
+checks that both end with identical weights. ``--bf16`` also times ``SubtaskSAC(precision="bf16")``
+(its first layers multiply in bfloat16: other numbers, so outside the check); whether this CPU
+multiplies bfloat16 natively is in the results (emulated, bf16 is slower than float32).
 
     python benchmarks/bench_subtask_sac.py                          # F1/10th and Rooms
-    python benchmarks/bench_subtask_sac.py --envs f110 --steps 100 --repeats 7
+    python benchmarks/bench_subtask_sac.py --envs f110 --steps 100 --repeats 7 --bf16
 
 The machine may be shared: only the ratios measured in one run mean anything.
 """
@@ -35,6 +37,7 @@ from stable_baselines3 import SAC
 import robust_options
 from robust_options._io import write_report
 from robust_options.algos.arosac import AROSAC_HYPERPARAMETERS
+from robust_options.algos.policies import fast_bf16_available
 from robust_options.algos.subtask_training import SubtaskSAC
 from robust_options.envs.wrappers import SubtaskMDP
 
@@ -42,7 +45,7 @@ RESULTS = Path(__file__).resolve().parent / "results"
 ENVS = {"f110": "RobustF110-v0", "rooms": "RobustRooms-v0"}
 
 
-def make(cls: type[SAC], env_id: str, warmup: int) -> SAC:
+def make(cls: type[SAC], env_id: str, warmup: int, **kwargs: Any) -> SAC:
     """``cls`` on subtask 0's MDP of ``env_id`` with the paper's per-subtask settings, seed 0."""
     paper = AROSAC_HYPERPARAMETERS[env_id]
     mdp = SubtaskMDP(gym.make(env_id), 0, bonus="plain", start="naive")
@@ -56,6 +59,7 @@ def make(cls: type[SAC], env_id: str, warmup: int) -> SAC:
         learning_starts=warmup,
         seed=0,
         device="cpu",
+        **kwargs,
     )
 
 
@@ -71,15 +75,18 @@ def set_global_rng_state(state: tuple[Any, ...]) -> None:
     th.set_rng_state(state[2])
 
 
-def throughput(env_id: str, steps: int, repeats: int, warmup: int) -> dict[str, Any]:
-    """Median env steps/s of SB3's SAC and SubtaskSAC, interleaved; and whether their weights agree.
+def throughput(env_id: str, steps: int, repeats: int, warmup: int, bf16: bool = False) -> dict[str, Any]:
+    """Median env steps/s of SB3's SAC, SubtaskSAC (and its bf16), interleaved; whether the first two agree.
 
     Each model keeps its own copy of the global random states between its turns, so the
     interleaved runs draw what two runs one after the other would, and can be compared bit for bit.
     """
     models, states = {}, {}
-    for name, cls in (("SB3 SAC", SAC), ("SubtaskSAC", SubtaskSAC)):
-        models[name] = make(cls, env_id, warmup)  # seeds the global generators
+    configurations: list[tuple[str, type[SAC], dict[str, Any]]] = [("SB3 SAC", SAC, {}), ("SubtaskSAC", SubtaskSAC, {})]
+    if bf16:
+        configurations.append(("SubtaskSAC bf16", SubtaskSAC, {"precision": "bf16"}))
+    for name, cls, kwargs in configurations:
+        models[name] = make(cls, env_id, warmup, **kwargs)  # seeds the global generators
         states[name] = global_rng_state()
     samples: dict[str, list[float]] = {name: [] for name in models}
     for repeat in range(repeats + 1):  # the first: the warm-up past learning_starts, not timed
@@ -92,17 +99,23 @@ def throughput(env_id: str, steps: int, repeats: int, warmup: int) -> dict[str, 
             if repeat:
                 samples[name].append(steps / elapsed)
                 print(f"  {env_id} {name}: {samples[name][-1]:.1f} steps/s", flush=True)
-    sb3, ours = models.values()
+    sb3, ours = models["SB3 SAC"], models["SubtaskSAC"]
     identical = all(th.equal(ours.policy.state_dict()[k], v) for k, v in sb3.policy.state_dict().items())
     medians = {name: statistics.median(v) for name, v in samples.items()}
-    per_repeat = [a / b for a, b in zip(samples["SubtaskSAC"], samples["SB3 SAC"])]
+    per_repeat = {
+        name: statistics.median(a / b for a, b in zip(samples[name], samples["SB3 SAC"]))
+        for name in models
+        if name != "SB3 SAC"
+    }
     return {
         "env": env_id,
         "steps_per_repeat": steps,
         "repeats": repeats,
         "median_steps_per_second": {k: round(v, 1) for k, v in medians.items()},
         "ratio": round(medians["SubtaskSAC"] / medians["SB3 SAC"], 3),
-        "median_ratio_within_repeat": round(statistics.median(per_repeat), 3),
+        "median_ratio_within_repeat": round(per_repeat["SubtaskSAC"], 3),
+        "ratios_vs_sb3_sac": {name: round(medians[name] / medians["SB3 SAC"], 3) for name in per_repeat},
+        "median_ratios_within_repeat": {name: round(value, 3) for name, value in per_repeat.items()},
         "identical_weights": identical,
         "samples": {k: [round(x, 1) for x in v] for k, v in samples.items()},
     }
@@ -115,11 +128,12 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--warmup", type=int, default=400, help="env steps before the timing (learning_starts)")
     parser.add_argument("--name", default="subtask_sac", help="stem of the results files (results/NAME.{json,md})")
+    parser.add_argument("--bf16", action="store_true", help='also time SubtaskSAC(precision="bf16")')
     args = parser.parse_args()
     th.set_num_threads(1)
     command = "python " + " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])
     runs = {
-        name: throughput(ENVS[name], args.steps * (1 if name == "f110" else 5), args.repeats, args.warmup)
+        name: throughput(ENVS[name], args.steps * (1 if name == "f110" else 5), args.repeats, args.warmup, args.bf16)
         for name in args.envs
     }
     if not all(run["identical_weights"] for run in runs.values()):
@@ -127,7 +141,11 @@ def main() -> None:
     result = {
         "benchmark": "AROSAC's per-subtask learner: SubtaskSAC vs SB3 SAC, env steps/s, 1 gradient step per env step",
         "command": command,
-        "machine": {"processor": platform.processor() or platform.machine(), "cpus": os.cpu_count()},
+        "machine": {
+            "processor": platform.processor() or platform.machine(),
+            "cpus": os.cpu_count(),
+            "fast_bf16": fast_bf16_available("cpu"),
+        },
         "torch": th.__version__,
         "robust_options": robust_options.__version__,
         "envs": runs,
@@ -139,15 +157,19 @@ def main() -> None:
         "median env steps/s, one gradient step per env step, one torch thread. Both end with identical "
         "weights (checked). The machine may have been shared: read the ratios.",
         "",
-        "| env | SB3 SAC steps/s | SubtaskSAC steps/s | ratio (medians) | ratio (median per repeat) |",
+        "| env | learner | steps/s | vs SB3 SAC (medians) | vs SB3 SAC (median per repeat) |",
         "|---|---|---|---|---|",
     ]
     for run in runs.values():
-        rates = run["median_steps_per_second"]
-        lines.append(
-            f"| {run['env']} | {rates['SB3 SAC']} | {rates['SubtaskSAC']} | {run['ratio']:.2f}x "
-            f"| {run['median_ratio_within_repeat']:.2f}x |"
-        )
+        for name, rate in run["median_steps_per_second"].items():
+            ratio = run["ratios_vs_sb3_sac"].get(name, 1.0)
+            within = run["median_ratios_within_repeat"].get(name)
+            lines.append(
+                f"| {run['env']} | {name} | {rate} | {ratio:.2f}x | {'' if within is None else f'{within:.2f}x'} |"
+            )
+    if args.bf16:
+        native = "natively" if result["machine"]["fast_bf16"] else "emulated (no AVX512-BF16/AMX)"
+        lines += ["", f"bf16 on this CPU: {native}."]
     paths = write_report(RESULTS / args.name, result, "\n".join(lines))
     print("\n".join(lines))
     print("wrote", *paths)

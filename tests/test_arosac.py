@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import pickle
 import tempfile
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -14,6 +15,7 @@ from gymnasium import spaces
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch.nn import functional as F
 
 import robust_options  # noqa: F401  (registers the envs)
 from robust_options.algos import AROSAC, DAGGER, NAIVE, MultiTaskPolicy
@@ -35,6 +37,7 @@ from robust_options.algos.subtask_training import (
 )
 from robust_options.envs.core import get_multitask_env
 from robust_options.envs.rooms import RoomsEnv
+from robust_options.envs.wrappers import SubtaskMDP
 from robust_options.eval import RobustEvalCallback, evaluate
 
 K = 3
@@ -137,6 +140,128 @@ def test_the_subtask_sac_trains_bit_for_bit_as_sb3_sac(options, shared_extractor
     train_logs = {k: v for k, v in sb3.logger.name_to_value.items() if k.startswith("train/")}
     assert train_logs and {k: ours.logger.name_to_value[k] for k in train_logs} == train_logs
     assert all(param.requires_grad for param in ours.critic.parameters())
+
+
+def wide_subtask_sac(**kwargs) -> SubtaskSAC:
+    """A SubtaskSAC on F1/10th's first segment (1,081 LiDAR ranges: the wide first layers)."""
+    mdp = SubtaskMDP(gym.make("RobustF110-v0"), 0, bonus="plain", start="naive")
+    options = dict(learning_starts=100, batch_size=64, policy_kwargs=dict(net_arch=[32, 32]), seed=0, device="cpu")
+    return SubtaskSAC("MlpPolicy", mdp, **{**options, **kwargs})
+
+
+def set_first_layer_dtype(model: SubtaskSAC, dtype: th.dtype | None) -> None:
+    for layer in model.first_layers:
+        layer.compute_dtype = dtype
+
+
+def test_bf16_subtask_sac_multiplies_its_first_layers_in_bfloat16_only_while_training():
+    model = wide_subtask_sac(precision="bf16")
+    policy = model.policy
+    # The actor's first layer, each critic's and each target critic's, in place, same parameters.
+    assert len(model.first_layers) == 5
+    assert model.first_layers[0] is policy.actor.latent_pi[0]
+    assert [layer.in_features for layer in model.first_layers] == [1081] + [
+        1082
+    ] * 4  # critics: the ranges and the steering
+    assert model.first_layers[0].weight is next(iter(model.actor.optimizer.param_groups[0]["params"]))
+    seen: list[tuple[bool, th.dtype | None]] = []
+    for layer in model.first_layers:
+        layer.register_forward_hook(lambda module, args, out: seen.append((module.training, module.compute_dtype)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # no fast bf16 on this CPU: emulated
+        model.learn(150)
+    assert {dtype for _, dtype in seen} == {None, th.bfloat16}  # acting in float32, updates in bfloat16
+    assert all(layer.compute_dtype is None for layer in model.first_layers)  # float32 again after train()
+    for param in policy.parameters():
+        assert param.dtype == th.float32 and (param.grad is None or param.grad.dtype == th.float32)
+    state = model.critic.optimizer.state_dict()["state"]
+    assert state and all(s["exp_avg"].dtype == th.float32 for s in state.values())
+
+
+def test_bf16_subtask_sac_stays_close_to_float32_on_a_fixed_batch():
+    model = wide_subtask_sac()
+    model.learn(300)
+    th.manual_seed(0)
+    batch = model.replay_buffer.sample(128)
+
+    def outputs(dtype: th.dtype | None) -> tuple[th.Tensor, th.Tensor]:
+        set_first_layer_dtype(model, dtype)
+        try:
+            with th.no_grad():
+                q_values = th.cat(model.critic(batch.observations, batch.actions), dim=1)
+                mean = model.actor.get_action_dist_params(batch.observations)[0]
+        finally:
+            set_first_layer_dtype(model, None)
+        return q_values, mean
+
+    (q32, mean32), (q16, mean16) = outputs(None), outputs(th.bfloat16)
+    assert not th.equal(q16, q32)  # the products did run in bfloat16
+    assert (q16 - q32).abs().max() <= 0.02 * q32.abs().max()
+    assert (mean16 - mean32).abs().max() <= 0.02 * mean32.abs().max()
+
+    # One update from the same state and the same batch moves the parameters the same way (Adam
+    # divides by the gradients' running scale, so the tiniest coordinates differ most: 0.989 here).
+    start = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    optimizers = [model.actor.optimizer, model.critic.optimizer]
+    saved = [opt.state_dict() for opt in optimizers]
+    steps = {}
+    for precision in ("fp32", "bf16"):
+        model.policy.load_state_dict(start)
+        for opt, state in zip(optimizers, saved):
+            opt.load_state_dict(state)
+        model.set_precision(precision)
+        model.set_random_seed(1)  # the same batch and the same action noise
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model.train(1, batch_size=64)
+        steps[precision] = th.cat([(v - start[k]).flatten() for k, v in model.policy.state_dict().items()])
+    assert steps["fp32"].abs().sum() > 0
+    assert F.cosine_similarity(steps["fp32"], steps["bf16"], dim=0) > 0.98
+
+
+def test_subtask_sac_precision_is_fp32_or_bf16():
+    with pytest.raises(ValueError, match="precision"):
+        wide_subtask_sac(precision="auto")  # resolved by the trainer, never passed on as is
+    with pytest.raises(ValueError, match="precision"):
+        tiny(AROSAC, precision="half")
+
+
+def test_the_trainer_resolves_auto_precision_on_its_cpu():
+    env = NearExitRooms()
+    spec = PolicySpec(env.observation_space, env.action_space, net_arch=[8, 8])
+    policy = spec.build()
+    value = FrozenValue(spec, value_payload(policy, [0.0] * K))
+    for asked, expected in (("auto", "fp32"), ("fp32", "fp32"), ("bf16", "bf16")):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            config = trainer_config(precision=asked)
+            trainer = SubtaskTrainer(NearExitRooms, RIGHT, config, multitask_weights(policy, RIGHT), value, seed=1)
+        assert trainer.model.precision == expected  # Rooms' 2 features: "auto" is float32 on any CPU
+        trainer.close()
+
+
+def test_a_model_trained_in_bf16_saves_and_loads_with_identical_predictions(tmp_path):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        models = {precision: tiny(AROSAC, seed=0, precision=precision) for precision in ("fp32", "bf16")}
+        for model in models.values():
+            model.learn(10**6, max_iterations=1)
+    bf16 = models["bf16"]
+    assert bf16.precision == "bf16" and bf16.trainer_config().precision == "bf16"
+    # The subtask SACs multiplied in bfloat16: the same seed gives other networks than float32.
+    assert any(not th.equal(a, b) for a, b in zip(state_of(bf16).values(), state_of(models["fp32"]).values()))
+    bf16.save(tmp_path / "model.zip")
+    loaded = AROSAC.load(tmp_path / "model.zip", device="cpu")
+    assert loaded.precision == "bf16"
+    assert_same_state(state_of(bf16), state_of(loaded))
+    observations = rooms_observations(32)
+    for deterministic in (True, False):
+        th.manual_seed(5)
+        ours = bf16.predict(observations, deterministic=deterministic)[0]
+        th.manual_seed(5)
+        np.testing.assert_array_equal(ours, loaded.predict(observations, deterministic=deterministic)[0])
+    for model in models.values():
+        model.close()
 
 
 def test_sb3_weights_fill_one_slice_of_the_multitask_policy():

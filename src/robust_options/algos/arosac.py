@@ -86,7 +86,7 @@ from robust_options._validation import (
 from robust_options._validation import seed as seed_check
 from robust_options._validation import target_entropy as target_entropy_check
 from robust_options.algos.parallel import BACKENDS, Backend, RayBackend, make_backend
-from robust_options.algos.policies import MultiTaskPolicy, check_multitask_spaces
+from robust_options.algos.policies import MultiTaskPolicy, check_multitask_spaces, check_precision
 from robust_options.algos.rosac import GENERIC_HYPERPARAMETERS as ROSAC_GENERIC_HYPERPARAMETERS
 from robust_options.algos.rosac import PAPER_HYPERPARAMETERS, env_id
 from robust_options.algos.subtask_training import (
@@ -211,6 +211,7 @@ _CONFIG_ATTRIBUTES = {
             "target_entropy",
             "relabel_completions",
             "env_completion_bonus",
+            "precision",
         )
     },
 }
@@ -285,6 +286,13 @@ class AROSAC(BaseAlgorithm):
             ``None``: the env's own episode end). The authors stop them after 5 on Rooms and 20 on
             F1/10th (``max_jumps``; keyshor/rosac, ``test/rooms/cegrl.py``, ``test/f110_turn/cegrl.py``,
             used by ``random_selector_eval`` in ``hybrid_gym/train/cegrl.py``).
+        precision: of the first layers' products (the ones with the observation) while each
+            subtask's SAC trains: ``"fp32"`` (default), ``"bf16"`` (float32 weights, gradients,
+            optimiser state, losses and targets; acting is always float32) or ``"auto"`` (bf16 where
+            the worker's CPU multiplies bfloat16 natively and the observation has at least 256
+            features, else fp32; see :func:`~robust_options.algos.policies.resolve_precision`).
+            Each worker resolves ``"auto"`` on its own CPU, so on a mixed Ray cluster ``"fp32"``
+            keeps the results independent of where a subtask trains (``docs/arosac.md``, Precision).
         ray_address: the Ray cluster for ``backend="ray"`` (``None``: see
             :class:`~robust_options.algos.parallel.RayBackend`).
         policy_kwargs: ``net_arch`` (default: the paper's hidden sizes for the env),
@@ -340,6 +348,7 @@ class AROSAC(BaseAlgorithm):
         ent_coef_decay: float = 0.0,
         min_ent_coef: float = 0.0,
         rollout_max_subtasks: int | None = None,
+        precision: str = "fp32",
         ray_address: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
@@ -420,6 +429,7 @@ class AROSAC(BaseAlgorithm):
             target_entropy=target_entropy_check(target_entropy),
             relabel_completions=bool(relabel_completions),
             env_completion_bonus=bool(env_completion_bonus),
+            precision=check_precision(precision),
             **TrainerConfig.network_fields(self.policy_kwargs),
         )
         if self.seed is None:
@@ -565,6 +575,11 @@ class AROSAC(BaseAlgorithm):
     def env_completion_bonus(self) -> bool:
         """Whether the subtask MDPs keep the env's completion bonus B."""
         return self.config.env_completion_bonus
+
+    @property
+    def precision(self) -> str:
+        """The subtask SACs' first-layer precision, as asked (``"auto"``, ``"fp32"`` or ``"bf16"``)."""
+        return self.config.precision
 
     # ------------------------------------------------------------------ workers
     def _workers(self) -> Backend:

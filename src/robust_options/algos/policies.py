@@ -47,6 +47,7 @@ __all__ = [
     "MultiTaskPolicy",
     "StackedLinear",
     "StackedMLP",
+    "check_precision",
     "clear_gradients",
     "default_threads",
     "fast_bf16_available",
@@ -592,6 +593,13 @@ def fast_bf16_available(device: th.device | str = "cpu") -> bool:
     return "avx512_bf16" in flags or "amx_bf16" in flags
 
 
+def check_precision(precision: Any, name: str = "precision") -> str:
+    """``precision`` if it is ``"auto"``, ``"fp32"`` or ``"bf16"``; else ``ValueError`` naming ``name``."""
+    if precision not in ("auto", *PRECISIONS):
+        raise ValueError(f"{name} must be 'auto', 'fp32' or 'bf16', got {precision!r}")
+    return str(precision)
+
+
 def resolve_precision(precision: str, device: th.device | str, features_dim: int) -> str:
     """``"fp32"`` or ``"bf16"`` for a requested ``precision`` (``"auto"``, ``"fp32"``, ``"bf16"``).
 
@@ -600,10 +608,8 @@ def resolve_precision(precision: str, device: th.device | str, features_dim: int
     1,081 LiDAR ranges; on Rooms' 2 features the casts would cost more than they save). An explicit
     ``"bf16"`` where it is not fast still works, slowly, with a warning.
     """
-    if precision == "auto":
+    if check_precision(precision) == "auto":
         return "bf16" if features_dim >= 256 and fast_bf16_available(device) else "fp32"
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be 'auto', 'fp32' or 'bf16', got {precision!r}")
     if precision == "bf16" and not fast_bf16_available(device):
         import warnings
 

@@ -59,6 +59,7 @@ from robust_options.algos.policies import (
     MultiTaskCritic,
     MultiTaskPolicy,
     check_multitask_spaces,
+    check_precision,
     clear_gradients,
     resolve_precision,
 )
@@ -273,11 +274,9 @@ class ROSAC(OffPolicyAlgorithm):
         self.adversary_epsilon = probability(adversary_epsilon, "adversary_epsilon")
         self.relabel = relabel
         self.adversary_sync_freq = int(adversary_sync_freq)
-        if precision not in ("auto", "fp32", "bf16"):
-            raise ValueError(f"precision must be 'auto', 'fp32' or 'bf16', got {precision!r}")
         if update_schedule not in UPDATE_SCHEDULES:
             raise ValueError(f"update_schedule must be one of {UPDATE_SCHEDULES}, got {update_schedule!r}")
-        self.precision = precision
+        self.precision = check_precision(precision)
         self.update_schedule = update_schedule
 
         if isinstance(getattr(env, "unwrapped", None), StagewiseGame):

@@ -42,6 +42,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.preprocessing import get_flattened_obs_dim
 from stable_baselines3.common.utils import ConstantSchedule, polyak_update
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
@@ -49,13 +50,20 @@ from torch.nn import functional as F
 
 from robust_options._validation import subtask_index
 from robust_options.algos.buffers import WrittenRowsPickle
-from robust_options.algos.policies import MultiTaskPolicy, StackedLinear, clear_gradients
+from robust_options.algos.policies import (
+    PRECISIONS,
+    MultiTaskPolicy,
+    StackedLinear,
+    clear_gradients,
+    resolve_precision,
+)
 from robust_options.envs.core import get_multitask_env
 from robust_options.envs.wrappers import SubtaskMDP
 
 __all__ = [
     "FrozenValue",
     "IterationSteps",
+    "MixedPrecisionLinear",
     "SubtaskReplayBuffer",
     "SubtaskSAC",
     "SubtaskTrainer",
@@ -76,11 +84,54 @@ Layer = tuple[np.ndarray, np.ndarray]
 # --------------------------------------------------------------------------------------------
 
 
+class MixedPrecisionLinear(nn.Linear):
+    """``nn.Linear`` whose product may run in bfloat16: float32 weight, bias, gradients and output.
+
+    ``compute_dtype`` ``None`` (the default) is ``nn.Linear`` exactly; ``torch.bfloat16`` multiplies
+    a bfloat16 cast of the input by a bfloat16 cast of the weight, and adds the float32 bias to
+    the product brought back to float32. Autograd carries the gradients back through the casts, so
+    the weight's gradient (and the optimiser's state) stay float32.
+    """
+
+    compute_dtype: th.dtype | None = None
+
+    @classmethod
+    def sharing(cls, layer: nn.Linear) -> MixedPrecisionLinear:
+        """A ``MixedPrecisionLinear`` holding ``layer``'s own parameters (the optimisers keep them)."""
+        mixed = cls(layer.in_features, layer.out_features, bias=layer.bias is not None, device="meta")
+        mixed.weight, mixed.bias = layer.weight, layer.bias
+        return mixed
+
+    def forward(self, input: th.Tensor) -> th.Tensor:
+        dtype = self.compute_dtype
+        if dtype is None:
+            return F.linear(input, self.weight, self.bias)
+        product = F.linear(input.to(dtype), self.weight.to(dtype)).to(input.dtype)
+        return product if self.bias is None else product + self.bias
+
+
+def _first_linear(network: nn.Module) -> tuple[nn.Sequential, int] | None:
+    """Where the first ``nn.Linear`` of an ``nn.Sequential`` sits, as ``(sequential, index)``."""
+    if isinstance(network, nn.Sequential):
+        for index, layer in enumerate(network):
+            if isinstance(layer, nn.Linear):
+                return network, index
+    return None
+
+
 class SubtaskSAC(SAC):
     """SB3's ``SAC`` whose updates compute the same numbers, bit for bit, with less work (each subtask's learner).
 
+    Args:
+        precision: of the first layers' products while :meth:`train` runs (the ones with the
+            observation: F1/10th's 1,081 LiDAR ranges): ``"fp32"`` (default) or ``"bf16"``
+            (:class:`MixedPrecisionLinear`; weights, gradients, Adam's state, the other layers,
+            losses and targets stay float32). Acting and evaluation are always float32. Resolve
+            ``"auto"`` first (:func:`~robust_options.algos.policies.resolve_precision`).
+        *args, **kwargs: SB3 ``SAC``'s.
+
     :meth:`train` is SB3's ``SAC.train`` (stable-baselines3 2.x) but for three things that change
-    no number:
+    no number (in float32):
 
     * the critics' parameters do not require gradients while the actor's loss is differentiated.
       SB3 computes the critics' weight gradients there too, and the critic's next ``zero_grad``
@@ -94,8 +145,39 @@ class SubtaskSAC(SAC):
     ``tests/test_arosac.py`` checks that it trains to the same parameters and logs as SB3's ``SAC``.
     """
 
+    def __init__(self, *args: Any, precision: str = "fp32", **kwargs: Any) -> None:
+        self.precision = _resolved_precision(precision)
+        super().__init__(*args, **kwargs)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        # The first layer of the actor's latent network, of each critic and of each target critic:
+        # each replaced by a MixedPrecisionLinear holding the same parameters.
+        networks = [self.actor.latent_pi, *self.critic.q_networks, *self.critic_target.q_networks]
+        self.first_layers: list[MixedPrecisionLinear] = []
+        for found in filter(None, map(_first_linear, networks)):
+            sequential, index = found
+            layer = sequential[index]
+            if not isinstance(layer, MixedPrecisionLinear):
+                layer = sequential[index] = MixedPrecisionLinear.sharing(layer)
+            self.first_layers.append(layer)
+
+    def set_precision(self, precision: str) -> None:
+        """The first layers' product precision while training: ``"fp32"`` or ``"bf16"``."""
+        self.precision = _resolved_precision(precision)
+
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         """``gradient_steps`` updates of the critics, the actor and the entropy coefficient (SB3's order)."""
+        dtype = PRECISIONS[self.precision]
+        for layer in self.first_layers:
+            layer.compute_dtype = None if dtype == th.float32 else dtype
+        try:
+            self._train(gradient_steps, batch_size)
+        finally:  # acting, the values the robust bonus reads and evaluation stay float32
+            for layer in self.first_layers:
+                layer.compute_dtype = None
+
+    def _train(self, gradient_steps: int, batch_size: int) -> None:
         self.policy.set_training_mode(True)
         optimizers = [self.actor.optimizer, self.critic.optimizer]
         if self.ent_coef_optimizer is not None:
@@ -174,6 +256,12 @@ class SubtaskSAC(SAC):
         self.logger.record("train/critic_loss", np.mean(critic_losses))
         if ent_coef_losses:
             self.logger.record("train/ent_coef_loss", np.mean(ent_coef_losses))
+
+
+def _resolved_precision(precision: str) -> str:
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {sorted(PRECISIONS)} (resolve 'auto' first), got {precision!r}")
+    return precision
 
 
 # --------------------------------------------------------------------------------------------
@@ -474,6 +562,9 @@ class TrainerConfig:
         relabel_completions: recompute stored completion rewards with each new frozen value.
         env_completion_bonus: keep the env's completion bonus B in the rewards (``False``: B = 0
             in the subtask MDPs, as the authors' DAGGER and NAIVE).
+        precision: of the SACs' first layers while training, as asked (``"auto"``, ``"fp32"`` or
+            ``"bf16"``); each :class:`SubtaskTrainer` resolves it on the CPU it trains on
+            (:func:`~robust_options.algos.policies.resolve_precision`).
     """
 
     bonus: str
@@ -496,6 +587,7 @@ class TrainerConfig:
     optimizer_class: type[th.optim.Optimizer] | None = None
     optimizer_kwargs: dict[str, Any] | None = None
     env_completion_bonus: bool = True
+    precision: str = "fp32"
 
     @staticmethod
     def network_fields(policy_kwargs: Mapping[str, Any]) -> dict[str, Any]:
@@ -628,6 +720,7 @@ class SubtaskTrainer:
             seed=int(seed),
             device="cpu",
             verbose=0,
+            precision=resolve_precision(config.precision, "cpu", get_flattened_obs_dim(self.mdp.observation_space)),
         )
         load_sac_weights(self.model.policy, weights)
         self._resume(ent_coef, training_state)
