@@ -13,7 +13,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 import robust_options  # noqa: F401
-from robust_options.algos import ROSAC, ROSAC_a, default_threads
+from robust_options.algos import ROSAC, ROSAC_a, default_threads, policies
 from robust_options.algos.policies import (
     MultiTaskCritic,
     StackedLinear,
@@ -35,7 +35,8 @@ def reference_critic(critic: MultiTaskCritic, features: th.Tensor, actions: th.T
 
 
 @pytest.mark.parametrize("features_dim", [2, 1081])
-def test_split_first_layer_gives_the_same_outputs_and_gradients_in_float32(features_dim):
+def test_split_first_layer_gives_the_same_outputs_and_gradients_in_float32(features_dim, monkeypatch):
+    monkeypatch.setattr(policies, "NARROW_FEATURES", 0)  # the split at every width
     th.manual_seed(0)
     critic = MultiTaskCritic(5, features_dim, 2, [32, 32], th.nn.ReLU, n_critics=2)
     features = th.rand(5, 17, features_dim)
@@ -54,6 +55,28 @@ def test_split_first_layer_gives_the_same_outputs_and_gradients_in_float32(featu
     for split, reference in zip(*gradients):
         scale = max(1.0, reference.abs().max().item())
         th.testing.assert_close(split, reference, rtol=0, atol=1e-6 * scale)
+
+
+def test_narrow_observations_take_one_product_over_state_and_action(monkeypatch):
+    """Up to NARROW_FEATURES features the critics multiply [s, a] at once (the reference formula); wider, the split."""
+    splits = []
+    split = policies.wide_linear
+    monkeypatch.setattr(
+        policies, "wide_linear", lambda *args, **kwargs: splits.append(args[1].shape[-1]) or split(*args, **kwargs)
+    )
+    th.manual_seed(0)
+    for features_dim in (2, policies.NARROW_FEATURES, policies.NARROW_FEATURES + 1, 1081):
+        critic = MultiTaskCritic(3, features_dim, 2, [16], th.nn.ReLU, n_critics=2)
+        features, actions = th.rand(3, 9, features_dim), th.rand(3, 9, 2)
+        th.testing.assert_close(critic(features, actions), reference_critic(critic, features, actions))
+    assert splits == [policies.NARROW_FEATURES + 1, 1081]
+    # In bfloat16 the split multiplies the observation part alone in bf16: it is taken at any width.
+    critic.q_networks.first_layer().compute_dtype = th.bfloat16
+    critic(th.rand(3, 9, 1081).to(th.bfloat16), actions)
+    narrow = MultiTaskCritic(3, 2, 2, [16], th.nn.ReLU, n_critics=2)
+    narrow.q_networks.first_layer().compute_dtype = th.bfloat16
+    narrow(th.rand(3, 9, 2).to(th.bfloat16), actions)
+    assert splits[2:] == [1081, 2]
 
 
 def test_wide_linear_gradients_pass_gradcheck_in_float64():

@@ -16,7 +16,9 @@ Throughput (measured in ``benchmarks/bench_throughput.py``; docs/rosac.md has th
   ``[s, a] W + b = s W_s + a W_a + b``: the K observation blocks are multiplied by the weights
   in place (no ``n_critics``-fold copy of the inputs), and the actor's loss, which needs the
   gradient with respect to the action only, never back-propagates through the (1,081-wide)
-  observation part;
+  observation part. Up to ``NARROW_FEATURES`` observation features (Rooms' 2) the critics
+  multiply ``[s, a]``, copied per critic, in one product instead: there the copy is cheap and the
+  split's extra calls are the cost;
 * **precision**: while training, the first layers (the wide ones, where the arithmetic is) may
   multiply in bfloat16 (:meth:`MultiTaskPolicy.set_precision`); weights, gradients, optimiser
   state and every other layer stay float32, and acting is always float32.
@@ -57,6 +59,10 @@ __all__ = [
 
 # Matmul precision of the first layers while training: float32, or bfloat16 with float32 weights.
 PRECISIONS: dict[str, th.dtype] = {"fp32": th.float32, "bf16": th.bfloat16}
+
+# Up to this many observation features the critics multiply [s, a] in one product instead of
+# splitting their first layer (benchmarks/results/narrow_critics.md: the split pays on wide inputs).
+NARROW_FEATURES = 64
 
 LOG_STD_MIN = -20.0
 LOG_STD_MAX = 2.0
@@ -332,8 +338,14 @@ class MultiTaskCritic(nn.Module):
         features are multiplied by each critic's ``W_s`` where they lie, and where neither the
         features nor the weights need a gradient (the actor's loss) nothing flows back through it.
         """
-        k, n, _ = features.shape
+        k, n, d = features.shape
         first: StackedLinear = self.q_networks.first_layer()  # type: ignore[assignment]
+        if d <= NARROW_FEATURES and first.compute_dtype is None:
+            # A narrow observation (Rooms' 2 coordinates): copying [s, a] per critic is cheap, and one
+            # product over it costs fewer calls than the split's (the cost on small networks).
+            x = th.cat([features, actions], dim=-1)
+            x = x.unsqueeze(0).expand(self.n_critics, k, n, x.shape[-1]).reshape(self.n_critics * k, n, -1)
+            return self.q_networks(x).view(self.n_critics, k, n)
         hidden = wide_linear(first, features, actions, repeats=self.n_critics)
         return self.q_networks(hidden, start=1).view(self.n_critics, k, n)
 
