@@ -2,7 +2,7 @@
 
 ``MultiTaskCritic`` splits its first layer (``s W_s + a W_a + b``) so that wide observations
 (F1/10th's 1,081 ranges) are neither copied per critic nor back-propagated through in the actor's
-loss; up to ``robust_options.algos.policies.NARROW_FEATURES`` features it multiplies ``[s, a]``,
+loss; up to ``MultiTaskCritic.narrow_features`` features it multiplies ``[s, a]``,
 copied per critic, in one product instead. This script times both forms on the three passes of
 a ROSAC update, for observation widths from Rooms' 2 to F1/10th's 1,081 (stacked layout: K
 subtasks of ``--batch`` rows, two critics, ``--hidden`` units), interleaved, one torch thread:
@@ -33,11 +33,10 @@ import torch as th
 
 import robust_options
 from robust_options._io import write_report
-from robust_options.algos import policies
 from robust_options.algos.policies import MultiTaskCritic
 
 RESULTS = Path(__file__).resolve().parent / "results"
-FORMS = {"split": 0, "one product": 10**9}  # the NARROW_FEATURES that forces each form
+FORMS = {"split": 0, "one product": 10**9}  # the narrow_features that forces each form
 PASSES = ("critic loss", "actor loss", "target")
 
 
@@ -68,9 +67,9 @@ def passes(critic: MultiTaskCritic, features: th.Tensor, actions: th.Tensor) -> 
     return {"critic loss": critic_loss, "actor loss": actor_loss, "target": target}
 
 
-def timed(function: Callable[[], None], form: str, calls: int) -> float:
-    """Microseconds per call of ``function`` with the critics in ``form``."""
-    policies.NARROW_FEATURES = FORMS[form]
+def timed(critic: MultiTaskCritic, function: Callable[[], None], form: str, calls: int) -> float:
+    """Microseconds per call of ``function`` with ``critic`` in ``form``."""
+    critic.narrow_features = FORMS[form]
     start = time.perf_counter()
     for _ in range(calls):
         function()
@@ -86,11 +85,11 @@ def width_run(width: int, subtasks: int, batch: int, hidden: int, calls: int, re
     samples: dict[str, dict[str, list[float]]] = {p: {form: [] for form in FORMS} for p in PASSES}
     for function in functions.values():  # warm-up
         for form in FORMS:
-            timed(function, form, 10)
+            timed(critic, function, form, 10)
     for _ in range(repeats):
         for name, function in functions.items():
             for form in FORMS:
-                samples[name][form].append(timed(function, form, calls))
+                samples[name][form].append(timed(critic, function, form, calls))
     medians = {p: {form: statistics.median(v) for form, v in samples[p].items()} for p in PASSES}
     return {
         "median_us": {p: {form: round(v, 1) for form, v in medians[p].items()} for p in PASSES},
@@ -113,14 +112,11 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(1)
     command = "python " + " ".join([Path(sys.argv[0]).name, *sys.argv[1:]])
-    default = policies.NARROW_FEATURES
-    try:
-        runs = {}
-        for width in args.widths:
-            runs[str(width)] = width_run(width, args.subtasks, args.batch, args.hidden, args.calls, args.repeats)
-            print(width, runs[str(width)]["one_product_speedup"], flush=True)
-    finally:
-        policies.NARROW_FEATURES = default
+    default = MultiTaskCritic.narrow_features
+    runs = {}
+    for width in args.widths:
+        runs[str(width)] = width_run(width, args.subtasks, args.batch, args.hidden, args.calls, args.repeats)
+        print(width, runs[str(width)]["one_product_speedup"], flush=True)
     result = {
         "benchmark": "critics' first layer: split vs one product over [s, a], microseconds per pass",
         "command": command,
@@ -137,7 +133,7 @@ def main() -> None:
         f"`{command}`: K = {args.subtasks} subtasks of {args.batch} rows, two critics of [{args.hidden}, "
         f"{args.hidden}], 2 actions; {args.repeats} interleaved repeats of {args.calls} calls, one torch thread, "
         f"medians (microseconds per pass). The library multiplies [s, a] at once up to "
-        f"`NARROW_FEATURES = {default}` features.",
+        f"`MultiTaskCritic.narrow_features = {default}` features.",
         "",
         "| features | " + " | ".join(f"{p}: split / one product" for p in PASSES) + " | all three: speed-up |",
         "|---|" + "---|" * (len(PASSES) + 1),

@@ -15,10 +15,14 @@ ratio to SAC measured in the same run. Configurations:
   (``nn.Module.train``) and SB3's ``polyak_update`` (two operations per tensor): the defaults
   before the per-call overhead was cut.
 * ``ROSAC split (fp32)``: the mode switch sets the flags from a list, one fused lerp for the
-  Polyak average (the defaults on Rooms and on CPUs without fast bf16).
-* ``ROSAC split (bf16)``: and bfloat16 first layers while training (``precision="bf16"``).
+  Polyak average; the split at every width (``MultiTaskCritic.narrow_features = 0``).
+* ``ROSAC fp32``: ``precision="fp32"`` with the critics' default form: one product over ``[s, a]``
+  up to ``narrow_features`` observation features (Rooms), the split above (F1/10th, where it is
+  ``ROSAC split (fp32)``). The defaults on Rooms and on CPUs without fast bf16.
+* ``ROSAC split (bf16)``: and bfloat16 first layers while training (``precision="bf16"``; bf16
+  always takes the split).
 * ``ROSAC auto``: ``ROSAC(env, precision="auto")``, the defaults (bf16 on F1/10th where the CPU
-  has fast bf16, else ``ROSAC split (fp32)``).
+  has fast bf16, else ``ROSAC fp32``).
 * ``ROSAC auto + per_subtask``: and ``update_schedule="per_subtask"`` (K times fewer updates:
   different arithmetic, listed for its wall-clock, not as a like-for-like ratio).
 * ``ROSAC split (fp32) + torch.compile`` (with ``--compile``): ``ROSAC split (fp32)`` with the actor's
@@ -148,10 +152,15 @@ def configurations(env_id: str, warmup: int, compile_: bool = False) -> dict[str
     for model in (before, uncut):
         model.__class__ = ROSACWithSB3Polyak
         model.policy.__class__ = PolicyWalkingModes
+    split = make_rosac(env_id, warmup, precision="fp32")
+    for model in (uncut, split):
+        for critic in (model.policy.critic, model.policy.critic_target):
+            critic.narrow_features = 0  # the split at every width
     return {
         "ROSAC before": before,
         "ROSAC split (fp32), SB3 mode switch and Polyak": uncut,
-        "ROSAC split (fp32)": make_rosac(env_id, warmup, precision="fp32"),
+        "ROSAC split (fp32)": split,
+        "ROSAC fp32": make_rosac(env_id, warmup, precision="fp32"),
         "ROSAC split (bf16)": make_rosac(env_id, warmup, precision="bf16"),
         "ROSAC auto": make_rosac(env_id, warmup, precision="auto"),
         # Its learning_starts counts each subtask's own rows: a share of the warm-up, so that every

@@ -36,7 +36,7 @@ def reference_critic(critic: MultiTaskCritic, features: th.Tensor, actions: th.T
 
 @pytest.mark.parametrize("features_dim", [2, 1081])
 def test_split_first_layer_gives_the_same_outputs_and_gradients_in_float32(features_dim, monkeypatch):
-    monkeypatch.setattr(policies, "NARROW_FEATURES", 0)  # the split at every width
+    monkeypatch.setattr(MultiTaskCritic, "narrow_features", 0)  # the split at every width
     th.manual_seed(0)
     critic = MultiTaskCritic(5, features_dim, 2, [32, 32], th.nn.ReLU, n_critics=2)
     features = th.rand(5, 17, features_dim)
@@ -58,18 +58,18 @@ def test_split_first_layer_gives_the_same_outputs_and_gradients_in_float32(featu
 
 
 def test_narrow_observations_take_one_product_over_state_and_action(monkeypatch):
-    """Up to NARROW_FEATURES features the critics multiply [s, a] at once (the reference formula); wider, the split."""
+    """Up to narrow_features features the critics multiply [s, a] at once (the reference formula); wider, the split."""
     splits = []
     split = policies.wide_linear
     monkeypatch.setattr(
         policies, "wide_linear", lambda *args, **kwargs: splits.append(args[1].shape[-1]) or split(*args, **kwargs)
     )
     th.manual_seed(0)
-    for features_dim in (2, policies.NARROW_FEATURES, policies.NARROW_FEATURES + 1, 1081):
+    for features_dim in (2, MultiTaskCritic.narrow_features, MultiTaskCritic.narrow_features + 1, 1081):
         critic = MultiTaskCritic(3, features_dim, 2, [16], th.nn.ReLU, n_critics=2)
         features, actions = th.rand(3, 9, features_dim), th.rand(3, 9, 2)
         th.testing.assert_close(critic(features, actions), reference_critic(critic, features, actions))
-    assert splits == [policies.NARROW_FEATURES + 1, 1081]
+    assert splits == [MultiTaskCritic.narrow_features + 1, 1081]
     # In bfloat16 the split multiplies the observation part alone in bf16: it is taken at any width.
     critic.q_networks.first_layer().compute_dtype = th.bfloat16
     critic(th.rand(3, 9, 1081).to(th.bfloat16), actions)

@@ -16,7 +16,7 @@ Throughput (measured in ``benchmarks/bench_throughput.py``; docs/rosac.md has th
   ``[s, a] W + b = s W_s + a W_a + b``: the K observation blocks are multiplied by the weights
   in place (no ``n_critics``-fold copy of the inputs), and the actor's loss, which needs the
   gradient with respect to the action only, never back-propagates through the (1,081-wide)
-  observation part. Up to ``NARROW_FEATURES`` observation features (Rooms' 2) the critics
+  observation part. Up to ``MultiTaskCritic.narrow_features`` observation features (Rooms' 2) the critics
   multiply ``[s, a]``, copied per critic, in one product instead: there the copy is cheap and the
   split's extra calls are the cost;
 * **precision**: while training, the first layers (the wide ones, where the arithmetic is) may
@@ -59,10 +59,6 @@ __all__ = [
 
 # Matmul precision of the first layers while training: float32, or bfloat16 with float32 weights.
 PRECISIONS: dict[str, th.dtype] = {"fp32": th.float32, "bf16": th.bfloat16}
-
-# Up to this many observation features the critics multiply [s, a] in one product instead of
-# splitting their first layer (benchmarks/results/narrow_critics.md: the split pays on wide inputs).
-NARROW_FEATURES = 64
 
 LOG_STD_MIN = -20.0
 LOG_STD_MAX = 2.0
@@ -317,6 +313,10 @@ class MultiTaskCritic(nn.Module):
     """``n_critics`` Q-networks per subtask, all ``n_critics * K`` evaluated in one stacked MLP."""
 
     optimizer: th.optim.Optimizer  # set by MultiTaskPolicy
+    #: Up to this many observation features the first layer multiplies ``[s, a]``, copied per
+    #: critic, in one product instead of the split (``benchmarks/bench_critic_widths.py``: on
+    #: Rooms' 2 features the split's extra calls cost more than the copy; it pays on wide inputs).
+    narrow_features: int = 64
 
     def __init__(
         self,
@@ -340,7 +340,7 @@ class MultiTaskCritic(nn.Module):
         """
         k, n, d = features.shape
         first: StackedLinear = self.q_networks.first_layer()  # type: ignore[assignment]
-        if d <= NARROW_FEATURES and first.compute_dtype is None:
+        if d <= self.narrow_features and first.compute_dtype is None:
             # A narrow observation (Rooms' 2 coordinates): copying [s, a] per critic is cheap, and one
             # product over it costs fewer calls than the split's (the cost on small networks).
             x = th.cat([features, actions], dim=-1)

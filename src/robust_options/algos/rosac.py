@@ -505,7 +505,8 @@ class ROSAC(OffPolicyAlgorithm):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         keys = [key for key, values in stats.items() if values]
         # One (keys, K) table and one copy to the host for all of them: per call, not per key.
-        table = th.stack([th.stack(stats[key]).mean(dim=0) for key in keys]).cpu().numpy()
+        means = [stats[key][0] if len(stats[key]) == 1 else th.stack(stats[key]).mean(dim=0) for key in keys]
+        table = th.stack(means).cpu().numpy()
         for key, per_subtask in zip(keys, table):
             self.logger.record(f"train/{key}", float(per_subtask.mean()))
             for name, value in zip(self.subtask_names, per_subtask.tolist()):
