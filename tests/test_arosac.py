@@ -253,6 +253,9 @@ def test_a_model_trained_in_bf16_saves_and_loads_with_identical_predictions(tmp_
     bf16.save(tmp_path / "model.zip")
     loaded = AROSAC.load(tmp_path / "model.zip", device="cpu")
     assert loaded.precision == "bf16"
+    assert AROSAC.load(tmp_path / "model.zip", device="cpu", precision="fp32").trainer_config().precision == "fp32"
+    with pytest.raises(ValueError, match="precision"):
+        AROSAC.load(tmp_path / "model.zip", device="cpu", precision="half")
     assert_same_state(state_of(bf16), state_of(loaded))
     observations = rooms_observations(32)
     for deterministic in (True, False):

@@ -505,6 +505,8 @@ class AROSAC(BaseAlgorithm):
         given = {field: self.__dict__.pop(name) for name, field in _CONFIG_ATTRIBUTES.items() if name in self.__dict__}
         if "train_freq" in given:
             given["train_freq"] = check_train_freq(given["train_freq"])  # a JSON list in old files
+        if "precision" in given:  # load(path, precision=...)
+            given["precision"] = check_precision(given["precision"])
         self.config = dataclasses.replace(self.config, **given, **TrainerConfig.network_fields(self.policy_kwargs))
 
     def _policy_spec(self) -> PolicySpec:
