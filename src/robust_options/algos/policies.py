@@ -16,9 +16,9 @@ Throughput (measured in ``benchmarks/bench_throughput.py``; docs/rosac.md has th
   ``[s, a] W + b = s W_s + a W_a + b``: the K observation blocks are multiplied by the weights
   in place (no ``n_critics``-fold copy of the inputs), and the actor's loss, which needs the
   gradient with respect to the action only, never back-propagates through the (1,081-wide)
-  observation part. Up to ``MultiTaskCritic.narrow_features`` observation features (Rooms' 2) the critics
-  multiply ``[s, a]``, copied per critic, in one product instead: there the copy is cheap and the
-  split's extra calls are the cost;
+  observation part. Up to ``MultiTaskCritic.narrow_features`` observation features (Rooms' 2)
+  the critics multiply ``[s, a]``, copied per critic, in one product instead: there the copy is
+  cheap and the split's extra calls are the cost;
 * **precision**: while training, the first layers (the wide ones, where the arithmetic is) may
   multiply in bfloat16 (:meth:`MultiTaskPolicy.set_precision`); weights, gradients, optimiser
   state and every other layer stay float32, and acting is always float32.
@@ -494,8 +494,7 @@ class MultiTaskPolicy(BasePolicy):
 
     def set_precision(self, precision: str) -> None:
         """The matmul precision of the first layers while training: ``"fp32"`` or ``"bf16"``."""
-        if precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
+        check_precision(precision, resolved=True)
         if precision != "fp32" and len(self.first_layers()) != 3:
             raise ValueError("precision='bf16' needs hidden layers in actor and critics (net_arch must not be empty)")
         self.precision = precision
@@ -605,10 +604,12 @@ def fast_bf16_available(device: th.device | str = "cpu") -> bool:
     return "avx512_bf16" in flags or "amx_bf16" in flags
 
 
-def check_precision(precision: Any, name: str = "precision") -> str:
-    """``precision`` if it is ``"auto"``, ``"fp32"`` or ``"bf16"``; else ``ValueError`` naming ``name``."""
-    if precision not in ("auto", *PRECISIONS):
-        raise ValueError(f"{name} must be 'auto', 'fp32' or 'bf16', got {precision!r}")
+def check_precision(precision: Any, name: str = "precision", *, resolved: bool = False) -> str:
+    """``precision`` if it is ``"auto"``, ``"fp32"`` or ``"bf16"`` (``resolved``: not ``"auto"``), else ValueError."""
+    allowed = tuple(PRECISIONS) if resolved else ("auto", *PRECISIONS)
+    if precision not in allowed:
+        hint = " (resolve 'auto' first: resolve_precision)" if resolved and precision == "auto" else ""
+        raise ValueError(f"{name} must be one of {', '.join(map(repr, allowed))}, got {precision!r}{hint}")
     return str(precision)
 
 

@@ -54,6 +54,7 @@ from robust_options.algos.policies import (
     PRECISIONS,
     MultiTaskPolicy,
     StackedLinear,
+    check_precision,
     clear_gradients,
     resolve_precision,
 )
@@ -110,25 +111,17 @@ class MixedPrecisionLinear(nn.Linear):
         return product if self.bias is None else product + self.bias
 
 
-def _first_linear(network: nn.Module) -> tuple[nn.Sequential, int] | None:
-    """Where the first ``nn.Linear`` of an ``nn.Sequential`` sits, as ``(sequential, index)``."""
+def _first_linear(network: nn.Module) -> tuple[nn.Sequential, int, nn.Linear] | None:
+    """The first ``nn.Linear`` of an ``nn.Sequential`` and where it sits: ``(sequential, index, layer)``."""
     if isinstance(network, nn.Sequential):
         for index, layer in enumerate(network):
             if isinstance(layer, nn.Linear):
-                return network, index
+                return network, index, layer
     return None
 
 
 class SubtaskSAC(SAC):
     """SB3's ``SAC`` whose updates compute the same numbers, bit for bit, with less work (each subtask's learner).
-
-    Args:
-        precision: of the first layers' products while :meth:`train` runs (the ones with the
-            observation: F1/10th's 1,081 LiDAR ranges): ``"fp32"`` (default) or ``"bf16"``
-            (:class:`MixedPrecisionLinear`; weights, gradients, Adam's state, the other layers,
-            losses and targets stay float32). Acting and evaluation are always float32. Resolve
-            ``"auto"`` first (:func:`~robust_options.algos.policies.resolve_precision`).
-        *args, **kwargs: SB3 ``SAC``'s.
 
     :meth:`train` is SB3's ``SAC.train`` (stable-baselines3 2.x) but for three things that change
     no number (in float32):
@@ -143,10 +136,18 @@ class SubtaskSAC(SAC):
       multiply and add of SB3's ``polyak_update``.
 
     ``tests/test_arosac.py`` checks that it trains to the same parameters and logs as SB3's ``SAC``.
+
+    Args:
+        precision: of the first layers' products while :meth:`train` runs (the ones with the
+            observation: F1/10th's 1,081 LiDAR ranges): ``"fp32"`` (default) or ``"bf16"``
+            (:class:`MixedPrecisionLinear`; weights, gradients, Adam's state, the other layers,
+            losses and targets stay float32). Acting and evaluation are always float32. Resolve
+            ``"auto"`` first (:func:`~robust_options.algos.policies.resolve_precision`).
+        *args, **kwargs: SB3 ``SAC``'s.
     """
 
     def __init__(self, *args: Any, precision: str = "fp32", **kwargs: Any) -> None:
-        self.precision = _resolved_precision(precision)
+        self.precision = check_precision(precision, resolved=True)
         super().__init__(*args, **kwargs)
 
     def _setup_model(self) -> None:
@@ -156,15 +157,14 @@ class SubtaskSAC(SAC):
         networks = [self.actor.latent_pi, *self.critic.q_networks, *self.critic_target.q_networks]
         self.first_layers: list[MixedPrecisionLinear] = []
         for found in filter(None, map(_first_linear, networks)):
-            sequential, index = found
-            layer = sequential[index]
+            sequential, index, layer = found
             if not isinstance(layer, MixedPrecisionLinear):
                 layer = sequential[index] = MixedPrecisionLinear.sharing(layer)
             self.first_layers.append(layer)
 
     def set_precision(self, precision: str) -> None:
         """The first layers' product precision while training: ``"fp32"`` or ``"bf16"``."""
-        self.precision = _resolved_precision(precision)
+        self.precision = check_precision(precision, resolved=True)
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         """``gradient_steps`` updates of the critics, the actor and the entropy coefficient (SB3's order)."""
@@ -256,12 +256,6 @@ class SubtaskSAC(SAC):
         self.logger.record("train/critic_loss", np.mean(critic_losses))
         if ent_coef_losses:
             self.logger.record("train/ent_coef_loss", np.mean(ent_coef_losses))
-
-
-def _resolved_precision(precision: str) -> str:
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {sorted(PRECISIONS)} (resolve 'auto' first), got {precision!r}")
-    return precision
 
 
 # --------------------------------------------------------------------------------------------
