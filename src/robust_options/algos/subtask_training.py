@@ -143,7 +143,7 @@ class SubtaskSAC(SAC):
             (:class:`MixedPrecisionLinear`; weights, gradients, Adam's state, the other layers,
             losses and targets stay float32). Acting and evaluation are always float32. Resolve
             ``"auto"`` first (:func:`~robust_options.algos.policies.resolve_precision`).
-        *args, **kwargs: SB3 ``SAC``'s.
+            Every other argument is SB3 ``SAC``'s.
     """
 
     def __init__(self, *args: Any, precision: str = "fp32", **kwargs: Any) -> None:
