@@ -160,9 +160,8 @@ def test_bf16_subtask_sac_multiplies_its_first_layers_in_bfloat16_only_while_tra
     # The actor's first layer, each critic's and each target critic's, in place, same parameters.
     assert len(model.first_layers) == 5
     assert model.first_layers[0] is policy.actor.latent_pi[0]
-    assert [layer.in_features for layer in model.first_layers] == [1081] + [
-        1082
-    ] * 4  # critics: the ranges and the steering
+    # The actor reads the 1,081 ranges; the critics the ranges and the steering.
+    assert [layer.in_features for layer in model.first_layers] == [1081] + [1082] * 4
     assert model.first_layers[0].weight is next(iter(model.actor.optimizer.param_groups[0]["params"]))
     seen: list[tuple[bool, th.dtype | None]] = []
     for layer in model.first_layers:

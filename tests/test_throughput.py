@@ -59,11 +59,14 @@ def test_split_first_layer_gives_the_same_outputs_and_gradients_in_float32(featu
 
 def test_narrow_observations_take_one_product_over_state_and_action(monkeypatch):
     """Up to narrow_features features the critics multiply [s, a] at once (the reference formula); wider, the split."""
-    splits = []
+    splits = []  # the feature width of every call of the split
     split = policies.wide_linear
-    monkeypatch.setattr(
-        policies, "wide_linear", lambda *args, **kwargs: splits.append(args[1].shape[-1]) or split(*args, **kwargs)
-    )
+
+    def counted(layer, features, *args, **kwargs):
+        splits.append(features.shape[-1])
+        return split(layer, features, *args, **kwargs)
+
+    monkeypatch.setattr(policies, "wide_linear", counted)
     th.manual_seed(0)
     for features_dim in (2, MultiTaskCritic.narrow_features, MultiTaskCritic.narrow_features + 1, 1081):
         critic = MultiTaskCritic(3, features_dim, 2, [16], th.nn.ReLU, n_critics=2)
