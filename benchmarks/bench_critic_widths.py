@@ -20,8 +20,6 @@ The machine may be shared: read the ratios, each measured in one run.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import sys
 import time
@@ -30,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import torch as th
+from _machine import machine
 
 import robust_options
 from robust_options._io import write_report
@@ -122,7 +121,7 @@ def main() -> None:
         "command": command,
         "shapes": {"subtasks": args.subtasks, "batch": args.batch, "hidden": args.hidden, "critics": 2, "actions": 2},
         "narrow_features": default,
-        "machine": {"processor": platform.processor() or platform.machine(), "cpus": os.cpu_count()},
+        "machine": machine(),
         "torch": th.__version__,
         "robust_options": robust_options.__version__,
         "widths": runs,

@@ -26,8 +26,6 @@ The machine may be shared: read the ratios, each measured in one run.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import sys
 import time
@@ -36,10 +34,10 @@ from pathlib import Path
 from typing import Any
 
 import torch as th
+from _machine import machine
 
 import robust_options
 from robust_options._io import write_report
-from robust_options.algos.policies import fast_bf16_available
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -128,11 +126,7 @@ def main() -> None:
             "hidden": args.hidden,
             "critics": 2,
         },
-        "machine": {
-            "processor": platform.processor() or platform.machine(),
-            "cpus": os.cpu_count(),
-            "fast_bf16": fast_bf16_available("cpu"),
-        },
+        "machine": machine(),
         "torch": th.__version__,
         "robust_options": robust_options.__version__,
         "precisions": runs,

@@ -20,8 +20,6 @@ The machine may be shared: only the ratios measured in one run mean anything.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import random
 import statistics
 import sys
@@ -32,12 +30,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
+from _machine import machine
 from stable_baselines3 import SAC
 
 import robust_options
 from robust_options._io import write_report
 from robust_options.algos.arosac import AROSAC_HYPERPARAMETERS
-from robust_options.algos.policies import fast_bf16_available
 from robust_options.algos.subtask_training import SubtaskSAC
 from robust_options.envs.wrappers import SubtaskMDP
 
@@ -141,11 +139,7 @@ def main() -> None:
     result = {
         "benchmark": "AROSAC's per-subtask learner: SubtaskSAC vs SB3 SAC, env steps/s, 1 gradient step per env step",
         "command": command,
-        "machine": {
-            "processor": platform.processor() or platform.machine(),
-            "cpus": os.cpu_count(),
-            "fast_bf16": fast_bf16_available("cpu"),
-        },
+        "machine": machine(),
         "torch": th.__version__,
         "robust_options": robust_options.__version__,
         "envs": runs,

@@ -31,8 +31,10 @@ ratio to SAC measured in the same run. Configurations:
   reported apart (the warm-up).
 
 Every configuration has the cuts of Python calls per update of 2026-12-22 (``StackedMLP`` running its
-layers itself, ``clear_gradients``, the policy's ``device``, one host copy of the statistics): they
-change no number, and ``bench_ab.py`` measures them against the code before.
+layers itself, ``clear_gradients``, the policy's ``device``, one host copy of the statistics), and
+the later ones (the policy's short ``predict`` path, the mode switch that repeats nothing,
+``adam_step``, the one-output last layer; ``docs/rosac.md``, "Acting and the optimiser step"):
+they change no number, and ``bench_ab.py`` measures them against the code before.
 
 Also: the replay-buffer gather of a batch (numpy fancy indexing vs ``torch.index_select``) on
 F1/10th rows, and bytes per buffer row beside SB3's ``DictReplayBuffer``.
@@ -48,8 +50,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import sys
 import time
@@ -60,6 +60,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
+from _machine import machine
 from stable_baselines3.common.utils import polyak_update
 from torch.autograd.graph import increment_version
 
@@ -67,7 +68,7 @@ import robust_options
 from robust_options._io import write_report
 from robust_options.algos import ROSAC
 from robust_options.algos.buffers import MultiTaskReplayBuffer
-from robust_options.algos.policies import MultiTaskCritic, MultiTaskPolicy, fast_bf16_available
+from robust_options.algos.policies import MultiTaskCritic, MultiTaskPolicy
 from robust_options.algos.rosac import PAPER_HYPERPARAMETERS
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -276,14 +277,10 @@ def main() -> None:
     result: dict[str, Any] = {
         "benchmark": "ROSAC training throughput per lever vs SB3 SAC (env steps/s, 1 gradient step per env step)",
         "command": "python " + " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
-        "machine": {
-            "processor": platform.processor() or platform.machine(),
-            "cpus": os.cpu_count(),
-            "torch_threads": args.threads,
-            "fast_bf16": fast_bf16_available("cpu"),
-            "torch": th.__version__,
-            "note": "shared by several jobs while measured: compare ratios within this run only",
-        },
+        "machine": machine(
+            torch_threads=args.threads,
+            note="shared by several jobs while measured: compare ratios within this run only",
+        ),
         "envs": {},
     }
     for name in args.envs:

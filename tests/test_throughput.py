@@ -368,3 +368,173 @@ def test_rosac_a_next_value_survives_save_and_load(tmp_path):
     model = ROSAC_a("MultiTaskPolicy", gym.make("RobustRooms-v0"), next_value="uniform", learning_starts=10)
     model.save(tmp_path / "a")
     assert ROSAC_a.load(tmp_path / "a").next_value == "uniform"
+
+
+def test_one_output_column_is_the_batched_product_forward_and_backward():
+    """The critics' last layer (one output) multiplies and sums instead of baddbmm: the same numbers."""
+    th.manual_seed(0)
+    layer = StackedLinear(6, 64, 1)
+    x = th.randn(6, 37, 64, requires_grad=True)
+    out = layer(x)
+    grad = th.randn_like(out)
+    out.backward(grad)
+    got = [out.detach(), x.grad, layer.weight.grad, layer.bias.grad]
+    x_ref = x.detach().clone().requires_grad_(True)
+    weight, bias = (p.detach().clone().requires_grad_(True) for p in (layer.weight, layer.bias))
+    ref = th.baddbmm(bias, x_ref, weight)
+    ref.backward(grad)
+    for ours, want in zip(got, [ref.detach(), x_ref.grad, weight.grad, bias.grad], strict=True):
+        assert ours.shape == want.shape
+        th.testing.assert_close(ours, want, rtol=1e-5, atol=1e-6)
+
+
+def adam_pair(**options) -> tuple[list[th.nn.Parameter], th.optim.Optimizer, list[th.nn.Parameter], th.optim.Optimizer]:
+    th.manual_seed(0)
+    shapes = [(3, 4, 8), (3, 1, 8), (3, 8, 1)]
+    ours = [th.nn.Parameter(th.randn(*shape)) for shape in shapes]
+    theirs = [th.nn.Parameter(p.detach().clone()) for p in ours]
+    return ours, th.optim.Adam(ours, lr=1e-2, **options), theirs, th.optim.Adam(theirs, lr=1e-2, **options)
+
+
+@pytest.mark.parametrize("weight_decay", [0.0, 0.1])
+def test_adam_step_is_torch_s_fused_adam_bit_for_bit(weight_decay):
+    """adam_step calls the kernel of Adam(fused=True) itself: parameters and state as optimizer.step() leaves them."""
+    ours, optimizer, theirs, reference = adam_pair(fused=True, weight_decay=weight_decay)
+    hook_calls = []
+    optimizer.register_step_post_hook(lambda opt, args, kwargs: hook_calls.append(opt))
+    taken = []
+    original = policies._fused_adam_arguments
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(
+            policies, "_fused_adam_arguments", lambda opt: taken.append(original(opt) is not None) or original(opt)
+        )
+        for step in range(6):
+            if step == 3:  # SB3 sets the learning rate of every group before each update
+                for opt in (optimizer, reference):
+                    opt.param_groups[0]["lr"] = 3e-3
+            grads = [th.randn_like(p) for p in ours]
+            for params, grad in ((ours, grads), (theirs, grads)):
+                for param, g in zip(params, grad, strict=True):
+                    param.grad = g.clone()
+            policies.adam_step(optimizer)
+            reference.step()
+    assert taken == [False] + [True] * 5  # the first step initialises the state through torch
+    assert len(hook_calls) == 6  # the post-hooks (the policy's bf16 cast invalidation) always run
+    for param, want in zip(ours, theirs, strict=True):
+        assert th.equal(param, want)
+        for key in ("step", "exp_avg", "exp_avg_sq"):
+            assert th.equal(optimizer.state[param][key], reference.state[want][key])
+
+
+@pytest.mark.parametrize(
+    "options",
+    [dict(fused=False), dict(foreach=True), dict(fused=True, amsgrad=True), dict(fused=True, maximize=True)],
+)
+def test_adam_step_leaves_every_other_adam_to_optimizer_step(options):
+    ours, optimizer, theirs, reference = adam_pair(**options)
+    for _ in range(3):
+        for params in (ours, theirs):
+            for param in params:
+                param.grad = th.ones_like(param)
+        policies.adam_step(optimizer)
+        reference.step()
+        assert policies._fused_adam_arguments(optimizer) is None
+    for param, want in zip(ours, theirs, strict=True):
+        assert th.equal(param, want)
+
+
+def test_adam_step_takes_optimizer_step_for_pre_hooks_schedulers_and_missing_gradients():
+    ours, optimizer, _, _ = adam_pair(fused=True)
+    for param in ours:
+        param.grad = th.ones_like(param)
+    optimizer.step()  # state initialised: the kernel path applies
+    assert policies._fused_adam_arguments(optimizer) is not None
+    handle = optimizer.register_step_pre_hook(lambda opt, args, kwargs: None)
+    assert policies._fused_adam_arguments(optimizer) is None
+    handle.remove()
+    ours[1].grad = None
+    assert policies._fused_adam_arguments(optimizer) is None
+    ours[1].grad = th.ones_like(ours[1])
+    th.optim.lr_scheduler.StepLR(optimizer, step_size=1)  # wraps optimizer.step to count its calls
+    assert policies._fused_adam_arguments(optimizer) is None
+    assert policies._fused_adam_arguments(th.optim.SGD(ours, lr=0.1)) is None
+
+
+def test_rosac_trains_bit_for_bit_as_with_optimizer_step(monkeypatch):
+    """ROSAC's updates through adam_step end where optimizer.step() would have taken them."""
+    import robust_options.algos.rosac as rosac_module
+
+    lean = small_rosac(learning_starts=50)
+    lean.learn(200)
+    monkeypatch.setattr(rosac_module, "adam_step", lambda optimizer: optimizer.step())
+    plain = small_rosac(learning_starts=50)
+    plain.learn(200)
+    ours, theirs = lean.policy.state_dict(), plain.policy.state_dict()
+    assert ours.keys() == theirs.keys() and all(th.equal(ours[key], theirs[key]) for key in ours)
+
+
+def vec_observations(model: ROSAC, steps: int = 20) -> list[dict[str, np.ndarray]]:
+    env = model.get_env()
+    observations = [env.reset()]
+    for _ in range(steps):
+        observations.append(env.step(np.stack([env.action_space.sample() for _ in range(env.num_envs)]))[0])
+    return observations
+
+
+@pytest.mark.parametrize("deterministic", [True, False])
+def test_policy_predict_on_a_vec_env_batch_gives_sb3_s_actions(deterministic):
+    """The policy's short path for a VecEnv's batch returns what SB3's BasePolicy.predict returns."""
+    from stable_baselines3.common.policies import BasePolicy
+
+    model = small_rosac()
+    model.learn(150)
+    policy = model.policy
+    for observation in vec_observations(model):
+        assert policy._vectorized_batch(observation) is not None
+        th.manual_seed(1)
+        ours, _ = policy.predict(observation, deterministic=deterministic)
+        th.manual_seed(1)
+        theirs, _ = BasePolicy.predict(policy, observation, deterministic=deterministic)
+        assert ours.dtype == theirs.dtype and ours.shape == theirs.shape == (1, 2)
+        np.testing.assert_array_equal(ours, theirs)
+    # Several rows with different subtasks, each from its own subtask's actor.
+    rows = np.random.default_rng(0).uniform(-1, 1, (5, 2)).astype(np.float32)
+    batch = {"observation": rows, "subtask": np.array([2, 0, 1, 1, 0])}
+    th.manual_seed(2)
+    ours, _ = policy.predict(batch, deterministic=deterministic)
+    th.manual_seed(2)
+    theirs, _ = BasePolicy.predict(policy, batch, deterministic=deterministic)
+    np.testing.assert_array_equal(ours, theirs)
+
+
+def test_policy_predict_leaves_single_observations_and_bad_input_to_sb3():
+    policy = small_rosac().policy
+    single = {"observation": np.zeros(2, dtype=np.float32), "subtask": np.int64(1)}
+    assert policy._vectorized_batch(single) is None
+    action, _ = policy.predict(single, deterministic=True)
+    assert action.shape == (2,)  # SB3 removes the batch dimension it added
+    for bad in (
+        {"observation": np.zeros((1, 2), dtype=np.float32), "subtask": np.array([3])},  # no subtask 3
+        {"observation": np.zeros((1, 2), dtype=np.float32), "subtask": np.array([-1])},
+    ):
+        assert policy._vectorized_batch(bad) is None
+        with pytest.raises(ValueError, match="subtask"):
+            policy.predict(bad)
+    two_rows, one_subtask = np.zeros((2, 2)), np.array([0])
+    assert policy._vectorized_batch({"observation": two_rows, "subtask": one_subtask}) is None
+    float_subtask = np.array([0.0])
+    assert policy._vectorized_batch({"observation": np.zeros((1, 2)), "subtask": float_subtask}) is None
+
+
+def test_the_mode_switch_repeats_nothing_but_restores_flags_changed_behind_its_back():
+    policy = small_rosac(precision="bf16").policy
+    policy.set_training_mode(True)
+    policy.actor.eval()  # a user's change, not through set_training_mode
+    policy.set_training_mode(True)
+    assert policy.actor.training and all(m.training for m in policy.actor.modules())
+    policy.set_training_mode(True)
+    assert all(layer.compute_dtype == th.bfloat16 for layer in policy.first_layers())
+    policy.set_precision("fp32")  # a new precision is applied though the mode is the same
+    assert all(layer.compute_dtype is None for layer in policy.first_layers())
+    policy.set_training_mode(False)
+    assert not policy.training and not policy.critic.training

@@ -39,6 +39,7 @@ from stable_baselines3.common.preprocessing import get_flattened_obs_dim, prepro
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 from torch.autograd.graph import increment_version
+from torch.optim import optimizer as torch_optimizer
 
 from robust_options._validation import layer_sizes, positive_int
 
@@ -84,8 +85,19 @@ class StackedLinear(nn.Module):
     def forward(self, x: th.Tensor) -> th.Tensor:
         """``(S, N, in) -> (S, N, out)``."""
         if self.compute_dtype is None:
+            if self.out_features == 1:
+                return self._column(x)
             return th.baddbmm(self.bias, x, self.weight)
         return wide_linear(self, x)
+
+    def _column(self, x: th.Tensor) -> th.Tensor:
+        """One output feature (the critics' last layer) as a product and a sum, not a batched matmul.
+
+        Torch's CPU ``baddbmm`` with one output column takes a slow path: on Rooms' ``(6, 100, 64)``
+        critic outputs it took 2.5 times as long as the multiply-and-sum of the same arithmetic
+        forward, 1.3 times with backward (``docs/rosac.md``, "Acting and the optimiser step").
+        """
+        return (x * self.weight.transpose(1, 2)).sum(dim=-1, keepdim=True) + self.bias
 
     def compute_weight(self) -> th.Tensor:
         """The weight in the compute dtype, cast once per weight version (an update bumps it)."""
@@ -282,7 +294,9 @@ class MultiTaskActor(BasePolicy):
 
     def distribution(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Mean and clamped log standard deviation of the pre-squash Gaussians, ``(K, N, A)`` each."""
-        latent = self.latent(features)
+        return self._heads(self.latent(features))
+
+    def _heads(self, latent: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         return self.mu(latent), self.log_std(latent).clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def action_log_prob(
@@ -299,9 +313,13 @@ class MultiTaskActor(BasePolicy):
 
     def forward(self, features: th.Tensor, deterministic: bool = False) -> th.Tensor:
         """Actions in ``[-1, 1]``, ``(K, N, A)``: the squashed mean, or a sample."""
+        latent = self.latent(features)
         if deterministic:
-            return th.tanh(self.distribution(features)[0])
-        return self.action_log_prob(features)[0]
+            return th.tanh(self.mu(latent))
+        # The sample of action_log_prob (same draw, same operations) without its log-probability,
+        # which acting does not use: on Rooms' small networks every operation counts.
+        mean, log_std = self._heads(latent)
+        return th.tanh(mean + log_std.exp() * standard_normal(mean.shape, mean, None))
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         stacked, subtask = self.route(observation)
@@ -463,6 +481,9 @@ class MultiTaskPolicy(BasePolicy):
         (:meth:`set_precision`); in evaluation mode (acting, the adversary's values) in float32.
         """
         precision = getattr(self, "precision", "fp32")
+        applied = (mode, precision)
+        if self.__dict__.get("_mode_applied") == applied and self._in_mode(mode):
+            return  # SB3 asks two or three times per env step, mostly for the mode already set
         if not self._switch_flags(mode):
             self.actor.set_training_mode(mode)
             self.critic.train(mode)
@@ -471,6 +492,16 @@ class MultiTaskPolicy(BasePolicy):
         dtype = PRECISIONS[precision] if mode else None
         for layer in self.first_layers():
             layer.compute_dtype = None if dtype == th.float32 else dtype
+        self.__dict__["_mode_applied"] = applied
+
+    def _in_mode(self, mode: bool) -> bool:
+        """Whether the policy, actor and critic are in ``mode`` and the target in evaluation mode."""
+        return (
+            self.training is mode
+            and self.actor.training is mode
+            and self.critic.training is mode
+            and not self.critic_target.training
+        )
 
     def _switch_flags(self, mode: bool) -> bool:
         """Set ``training`` on the policy, actor and critic modules directly, if that is all ``train`` does.
@@ -547,6 +578,47 @@ class MultiTaskPolicy(BasePolicy):
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self.actor._predict(observation, deterministic=deterministic)
 
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """SB3's ``predict``; a VecEnv's batch of observations takes a shorter path to the same actions.
+
+        Training acts once per env step: on Rooms' small networks SB3's generic conversions (a deep
+        copy of the observation, shape checks per key, a tensor index to pick each row's subtask)
+        cost as much as the actor itself. A batch ``{"observation": (N, *shape), "subtask": (N,)}``
+        of numpy arrays with a Box inner space goes straight to the actor (the same operations and
+        random draws as SB3's path, so the same actions); anything else takes SB3's path.
+        """
+        batch = self._vectorized_batch(observation)
+        if batch is None:
+            return super().predict(observation, state, episode_start, deterministic)
+        inner, subtask = batch
+        self.set_training_mode(False)
+        with th.no_grad():
+            features = self.actor.features(th.as_tensor(inner, device=self.device))
+            stacked = features.unsqueeze(0).expand(self.actor.num_subtasks, *features.shape)
+            actions = self.actor(stacked, deterministic=deterministic).cpu().numpy()
+        return self.unscale_action(actions[subtask, np.arange(len(subtask))]), state
+
+    def _vectorized_batch(self, observation: Any) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(observations, subtasks)`` of a valid vectorized numpy batch, else ``None`` (SB3's path decides)."""
+        if not isinstance(observation, dict) or len(observation) != 2:
+            return None
+        inner, subtask = observation.get("observation"), observation.get("subtask")
+        space = self.actor.inner_space
+        if not (isinstance(inner, np.ndarray) and isinstance(subtask, np.ndarray) and isinstance(space, spaces.Box)):
+            return None
+        n = len(inner) if inner.ndim else 0
+        if n == 0 or inner.shape != (n, *space.shape) or subtask.shape != (n,) or subtask.dtype.kind not in "iu":
+            return None
+        if subtask.min() < 0 or subtask.max() >= self.actor.num_subtasks:
+            return None  # SB3's path raises the error
+        return inner, subtask
+
     def forward(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         """Actions in ``[-1, 1]`` for a batch of Dict observations, each from its subtask's actor."""
         return self._predict(observation, deterministic=deterministic)
@@ -561,6 +633,78 @@ def clear_gradients(optimizer: th.optim.Optimizer) -> None:
     for group in optimizer.param_groups:
         for param in group["params"]:
             param.grad = None
+
+
+def adam_step(optimizer: th.optim.Optimizer) -> None:
+    """``optimizer.step()``; a plain fused Adam goes straight to its kernel.
+
+    The same kernel, arguments and state updates as ``torch.optim.Adam(fused=True).step()``, bit for
+    bit (``tests/test_throughput.py``), without the step's bookkeeping around it (a profiler scope,
+    the hook and grad-mode wrappers, state initialisation, grouping the tensors by device and
+    dtype): on Rooms' small networks that bookkeeping cost about as much as the kernel, about a
+    twentieth of an update for ROSAC's two steps. The optimiser's step post-hooks still run.
+    Anything else takes ``optimizer.step()``: another optimiser or a subclass, options the kernel
+    call here does not pass (AMSGrad, ``maximize``, decoupled weight decay, tensor learning rates
+    or betas, several parameter groups), step pre-hooks or global hooks, a replaced ``step``
+    (a torch LR scheduler's), a parameter without gradient or state (the first step), mixed
+    devices or dtypes.
+    """
+    kernel: Callable[..., None] | None = getattr(th, "_fused_adam_", None)
+    plan = _fused_adam_arguments(optimizer) if kernel is not None else None
+    if kernel is None or plan is None:
+        optimizer.step()
+        return
+    params, grads, exp_avgs, exp_avg_sqs, steps, options = plan
+    with th.no_grad():
+        th._foreach_add_(steps, 1)
+        kernel(params, grads, exp_avgs, exp_avg_sqs, [], steps, **options, grad_scale=None, found_inf=None)
+    for hook in tuple(optimizer._optimizer_step_post_hooks.values()):
+        hook(optimizer, (), {})
+
+
+def _fused_adam_arguments(optimizer: th.optim.Optimizer) -> tuple[Any, ...] | None:
+    """The arguments of :func:`adam_step`'s kernel call for ``optimizer``, or ``None`` where it does not apply."""
+    if type(optimizer) is not th.optim.Adam or "step" in optimizer.__dict__ or len(optimizer.param_groups) != 1:
+        return None
+    group = optimizer.param_groups[0]
+    lr, (beta1, beta2) = group["lr"], group["betas"]
+    if (
+        not group.get("fused")
+        or group["amsgrad"]
+        or group["maximize"]
+        or group["differentiable"]
+        or group["capturable"]
+        or group.get("decoupled_weight_decay", False)
+        or not all(type(value) is float for value in (lr, beta1, beta2))
+        or optimizer._optimizer_step_pre_hooks
+        or torch_optimizer._global_optimizer_pre_hooks
+        or torch_optimizer._global_optimizer_post_hooks
+    ):
+        return None
+    params = group["params"]
+    first = params[0]
+    state = optimizer.state
+    grads, exp_avgs, exp_avg_sqs, steps = [], [], [], []
+    for param in params:
+        grad, param_state = param.grad, state.get(param)
+        if grad is None or grad.is_sparse or not param_state:
+            return None
+        if param.dtype != first.dtype or param.device != first.device:
+            return None
+        grads.append(grad)
+        exp_avgs.append(param_state["exp_avg"])
+        exp_avg_sqs.append(param_state["exp_avg_sq"])
+        steps.append(param_state["step"])
+    options = dict(
+        amsgrad=False,
+        lr=lr,
+        beta1=beta1,
+        beta2=beta2,
+        weight_decay=group["weight_decay"],
+        eps=group["eps"],
+        maximize=False,
+    )
+    return params, grads, exp_avgs, exp_avg_sqs, steps, options
 
 
 def default_threads() -> int:

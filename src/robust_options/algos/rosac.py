@@ -58,6 +58,7 @@ from robust_options.algos.policies import (
     MultiTaskActor,
     MultiTaskCritic,
     MultiTaskPolicy,
+    adam_step,
     check_multitask_spaces,
     check_precision,
     clear_gradients,
@@ -468,7 +469,7 @@ class ROSAC(OffPolicyAlgorithm):
             critic_per_subtask = 0.5 * (q_values - target.unsqueeze(0)).pow(2).mean(dim=2).sum(dim=0)
             clear_gradients(self.critic.optimizer)
             (critic_per_subtask * weights).sum().backward()
-            self.critic.optimizer.step()
+            adam_step(self.critic.optimizer)
             stats["critic_loss"].append(critic_per_subtask.detach())
 
             # The actor's loss needs no gradient with respect to the critic's weights.
@@ -478,7 +479,7 @@ class ROSAC(OffPolicyAlgorithm):
             actor_per_subtask = (ent_coef.view(-1, 1) * log_prob - q_pi).mean(dim=1)
             clear_gradients(self.actor.optimizer)
             (actor_per_subtask * weights).sum().backward()
-            self.actor.optimizer.step()
+            adam_step(self.actor.optimizer)
             for param in critic_params:
                 param.requires_grad_(True)
             stats["actor_loss"].append(actor_per_subtask.detach())
@@ -587,7 +588,10 @@ class ROSAC(OffPolicyAlgorithm):
             dtype=np.float32,
         )
         stored = np.asarray(reward, dtype=np.float32).reshape(-1)
-        if np.allclose(recomputed, stored, rtol=1e-5, atol=1e-5):
+        # np.allclose's test (equal infinities too), without its per-call overhead: once per env step.
+        if recomputed.shape == stored.shape and bool(
+            np.all((recomputed == stored) | (np.abs(recomputed - stored) <= 1e-5 + 1e-5 * np.abs(stored)))
+        ):
             return
         message = (
             f"the env's rewards {stored.tolist()} differ from those its subtask_functions give "

@@ -253,7 +253,16 @@ def _rows(observation: Any, *per_row: np.ndarray) -> tuple[np.ndarray, ...]:
     """Positions ``(N, 2)`` from observations, with per-row arguments broadcast to ``(N,)``."""
     positions = np.ascontiguousarray(np.asarray(observation, dtype=np.float64).reshape(-1, 2) * OBSERVATION_SCALE)
     n = len(positions)
-    return (positions, *(np.ascontiguousarray(np.broadcast_to(a.reshape(-1), (n,))) for a in per_row))
+    # Most calls (a replay batch) pass one value per row already: broadcasting them costs more than the loop.
+    return (positions, *(_per_row(a, n) for a in per_row))
+
+
+def _per_row(a: np.ndarray, n: int) -> np.ndarray:
+    """``a`` as ``n`` contiguous values, one per row (a single value repeated)."""
+    flat = a.reshape(-1)
+    if flat.shape == (n,) and flat.flags.c_contiguous:
+        return flat
+    return np.ascontiguousarray(np.broadcast_to(flat, (n,)))
 
 
 class RoomsSubtaskFunctions:
