@@ -345,6 +345,21 @@ def test_aggregation_of_hand_made_eval_files(tmp_path):
     markdown = (tmp_path / "summary.md").read_text()
     assert "| A | 0.50 ± 0.20 (n=2) | " in markdown and "- B: seeds [1] have no value at the end" in markdown
     assert (tmp_path / "figure.png").stat().st_size > 0 and (tmp_path / "figure.pdf").stat().st_size > 0
+    assert report["settings"] == ["library"] and "settings `library`, scale" in markdown
+
+
+def test_the_summary_names_the_settings_of_its_runs_not_of_the_last_sweep(tmp_path):
+    """A directory swept with --settings library, then --settings paper, holds runs of both."""
+    hand_made_sweep(tmp_path)
+    manifest = json.loads((tmp_path / "sweep.json").read_text())
+    manifest["settings"] = "paper"  # what the last call into the directory asked for
+    for run in manifest["runs"]:
+        if run["key"] == "b":
+            run["settings"] = "paper"
+    (tmp_path / "sweep.json").write_text(json.dumps(manifest))
+    report = aggregate(tmp_path, figure=False)
+    assert report["settings"] == ["library", "paper"]
+    assert "settings `library` and `paper` (" in (tmp_path / "summary.md").read_text()
 
 
 def test_the_figure_draws_finished_runs_ending_at_different_steps_and_leaves_out_runs_behind():

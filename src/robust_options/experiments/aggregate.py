@@ -169,6 +169,13 @@ def _steps(value: float) -> str:
     return f"{value:g}"
 
 
+def _settings(settings: Sequence[str]) -> str:
+    named = " and ".join(f"`{name}`" for name in settings) or "none (no runs)"
+    if len(settings) > 1:
+        return f'settings {named} ("(paper settings)" in a method\'s name marks the authors\' conditions)'
+    return f"settings {named}"
+
+
 def _markdown(report: Mapping[str, Any]) -> str:
     budgets = report["budgets"]
     names = {
@@ -178,7 +185,7 @@ def _markdown(report: Mapping[str, Any]) -> str:
     }
     lines = [f"# {report.get('title') or report['experiment']}", ""]
     lines.append(
-        f"Env `{report['env_id']}`, settings `{report.get('settings')}`, scale {report.get('scale')}; "
+        f"Env `{report['env_id']}`, {_settings(report['settings'])}, scale {report.get('scale')}; "
         "mean ± std over seeds (ddof 0), n = seeds with that value; values at a budget are each run's "
         "learning curve interpolated there, `end` is each run's last evaluation."
     )
@@ -262,7 +269,9 @@ def aggregate(out: str | Path, *, budgets: Sequence[int] | None = None, figure: 
         "out": str(out),
         "title": manifest.get("title"),
         "env_id": manifest.get("env_id"),
-        "settings": manifest.get("settings"),
+        # The runs' own settings: the manifest's entry is only the last sweep's, and a directory
+        # can hold sweeps of both (`--settings library`, then `--settings paper`).
+        "settings": sorted({run["settings"] for run in manifest["runs"]}),
         "scale": manifest.get("scale"),
         "budgets": budgets,
         "metrics": list(METRICS),
