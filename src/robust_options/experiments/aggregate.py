@@ -172,7 +172,7 @@ def _steps(value: float) -> str:
 def _settings(settings: Sequence[str]) -> str:
     named = " and ".join(f"`{name}`" for name in settings) or "none (no runs)"
     if len(settings) > 1:
-        return f'settings {named} ("(paper settings)" in a method\'s name marks the authors\' conditions)'
+        return f"settings {named} (\"(paper settings)\" in a method's name marks the authors' conditions)"
     return f"settings {named}"
 
 
