@@ -234,6 +234,14 @@ def standard_normal(shape: th.Size | tuple[int, ...], like: th.Tensor, generator
     return noise.to(like.device)
 
 
+def _gaussian_sample(
+    mean: th.Tensor, log_std: th.Tensor, generator: th.Generator | None = None
+) -> tuple[th.Tensor, th.Tensor]:
+    """The standard noise and the reparametrised pre-squash sample ``mean + std * noise``."""
+    noise = standard_normal(mean.shape, mean, generator)
+    return noise, mean + log_std.exp() * noise
+
+
 class MultiTaskActor(BasePolicy):
     """One squashed-Gaussian policy per subtask (SAC's actor, stacked over K subtasks).
 
@@ -289,8 +297,11 @@ class MultiTaskActor(BasePolicy):
         subtask = observation["subtask"].reshape(-1).long()
         if subtask.numel() and (subtask.min() < 0 or subtask.max() >= self.num_subtasks):
             raise ValueError(f"observation['subtask'] must lie in [0, {self.num_subtasks}), got {subtask.tolist()}")
-        stacked = features.unsqueeze(0).expand(self.num_subtasks, *features.shape)
-        return stacked, subtask
+        return self.stack(features), subtask
+
+    def stack(self, features: th.Tensor) -> th.Tensor:
+        """``(N, d)`` features as the ``(K, N, d)`` input of the K stacked networks (a view, no copy)."""
+        return features.unsqueeze(0).expand(self.num_subtasks, *features.shape)
 
     def distribution(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Mean and clamped log standard deviation of the pre-squash Gaussians, ``(K, N, A)`` each."""
@@ -304,8 +315,7 @@ class MultiTaskActor(BasePolicy):
     ) -> tuple[th.Tensor, th.Tensor]:
         """A reparametrised sample in ``[-1, 1]`` and its log-probability: ``(K, N, A)``, ``(K, N)``."""
         mean, log_std = self.distribution(features)
-        noise = standard_normal(mean.shape, mean, generator)
-        gaussian = mean + log_std.exp() * noise
+        noise, gaussian = _gaussian_sample(mean, log_std, generator)
         log_prob = (-0.5 * noise.pow(2) - log_std - _LOG_SQRT_2PI).sum(-1)
         # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), stable for large |u|.
         log_prob = log_prob - (2.0 * (math.log(2.0) - gaussian - nn.functional.softplus(-2.0 * gaussian))).sum(-1)
@@ -316,10 +326,9 @@ class MultiTaskActor(BasePolicy):
         latent = self.latent(features)
         if deterministic:
             return th.tanh(self.mu(latent))
-        # The sample of action_log_prob (same draw, same operations) without its log-probability,
-        # which acting does not use: on Rooms' small networks every operation counts.
-        mean, log_std = self._heads(latent)
-        return th.tanh(mean + log_std.exp() * standard_normal(mean.shape, mean, None))
+        # The sample of action_log_prob (the same draw) without its log-probability, which acting
+        # does not use: on Rooms' small networks every operation counts.
+        return th.tanh(_gaussian_sample(*self._heads(latent))[1])
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         stacked, subtask = self.route(observation)
@@ -599,8 +608,7 @@ class MultiTaskPolicy(BasePolicy):
         inner, subtask = batch
         self.set_training_mode(False)
         with th.no_grad():
-            features = self.actor.features(th.as_tensor(inner, device=self.device))
-            stacked = features.unsqueeze(0).expand(self.actor.num_subtasks, *features.shape)
+            stacked = self.actor.stack(self.actor.features(th.as_tensor(inner, device=self.device)))
             actions = self.actor(stacked, deterministic=deterministic).cpu().numpy()
         return self.unscale_action(actions[subtask, np.arange(len(subtask))]), state
 
