@@ -42,13 +42,13 @@ def test_sac_train_with_batch_norm():
     """SB3 ``test_sac_train_with_batch_norm``'s mode contract: train mode in ``train()``, target critics in eval."""
     model = ROSAC(POLICY, ENV_ID, seed=1, **budget(ROSAC, learning_starts=0))
     seen: list[dict[str, bool]] = []
-    original = model.robust_target
+    original = model._robust_target  # what train() calls (robust_target is its public face)
 
     def spy(*args, **kwargs):
         seen.append(modes(model.policy))
         return original(*args, **kwargs)
 
-    model.robust_target = spy
+    model._robust_target = spy
     assert not model.policy.critic_target.training
     model.learn(steps(ROSAC, 20))
     assert seen

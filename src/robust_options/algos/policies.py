@@ -41,7 +41,7 @@ from torch import nn
 from torch.autograd.graph import increment_version
 from torch.optim import optimizer as torch_optimizer
 
-from robust_options._validation import layer_sizes, positive_int
+from robust_options._validation import boolean, layer_sizes, non_negative, positive_int
 
 __all__ = [
     "PRECISIONS",
@@ -181,16 +181,30 @@ def wide_linear(layer: StackedLinear, x: th.Tensor, actions: th.Tensor | None = 
 
 
 class StackedMLP(nn.Module):
-    """``S`` independent MLPs (same shape) evaluated together on ``(S, N, in)`` inputs."""
+    """``S`` independent MLPs (same shape) evaluated together on ``(S, N, in)`` inputs.
+
+    With ``layer_norm``, each hidden layer's output is normalised over its features (a
+    parameter-free ``LayerNorm``: no per-stack scale or shift) before the activation. That bounds
+    every hidden feature, so a critic's output can only grow through its last layer's weights.
+    """
 
     def __init__(
-        self, stacks: int, in_features: int, hidden: list[int], out_features: int | None, activation_fn: type[nn.Module]
+        self,
+        stacks: int,
+        in_features: int,
+        hidden: list[int],
+        out_features: int | None,
+        activation_fn: type[nn.Module],
+        layer_norm: bool = False,
     ) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         width = in_features
         for size in hidden:
-            layers += [StackedLinear(stacks, width, size), activation_fn()]
+            layers.append(StackedLinear(stacks, width, size))
+            if layer_norm:
+                layers.append(nn.LayerNorm(size, elementwise_affine=False))
+            layers.append(activation_fn())
             width = size
         if out_features is not None:
             layers.append(StackedLinear(stacks, width, out_features))
@@ -216,6 +230,8 @@ class StackedMLP(nn.Module):
                 x = th.relu(x)
             elif type(layer) is nn.Tanh:
                 x = th.tanh(x)
+            elif type(layer) is nn.LayerNorm and layer.weight is None:
+                x = nn.functional.layer_norm(x, layer.normalized_shape, eps=layer.eps)
             else:
                 x = layer(x)
         return x
@@ -337,7 +353,10 @@ class MultiTaskActor(BasePolicy):
 
 
 class MultiTaskCritic(nn.Module):
-    """``n_critics`` Q-networks per subtask, all ``n_critics * K`` evaluated in one stacked MLP."""
+    """``n_critics`` Q-networks per subtask, all ``n_critics * K`` evaluated in one stacked MLP.
+
+    Stack ``c * K + k`` is critic ``c`` of subtask ``k``; ``layer_norm`` as :class:`StackedMLP`'s.
+    """
 
     optimizer: th.optim.Optimizer  # set by MultiTaskPolicy
     #: Up to this many observation features the first layer multiplies ``[s, a]``, copied per
@@ -353,10 +372,13 @@ class MultiTaskCritic(nn.Module):
         hidden: list[int],
         activation_fn: type[nn.Module],
         n_critics: int = 2,
+        layer_norm: bool = False,
     ) -> None:
         super().__init__()
         self.num_subtasks, self.n_critics = num_subtasks, n_critics
-        self.q_networks = StackedMLP(n_critics * num_subtasks, features_dim + action_dim, hidden, 1, activation_fn)
+        self.q_networks = StackedMLP(
+            n_critics * num_subtasks, features_dim + action_dim, hidden, 1, activation_fn, layer_norm=layer_norm
+        )
 
     def forward(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """Q-values ``(n_critics, K, N)`` for stacked ``features (K, N, d)`` and ``actions (K, N, A)``.
@@ -404,11 +426,19 @@ class MultiTaskPolicy(BasePolicy):
             says ``fused`` or ``foreach``).
         optimizer_kwargs: its keyword arguments.
         use_sde: must be False (SB3 passes it to every SAC policy).
+        critic_layer_norm: a parameter-free ``LayerNorm`` after every hidden layer of the critics
+            and target critics (:class:`StackedMLP`).
+        critic_weight_decay: decoupled weight decay of the critics' optimiser (``AdamW``; 0: none).
+            It replaces ``optimizer_class`` for the critics where it is not 0.
+        target_actor: keep a Polyak-averaged copy of the actors (``actor_target``, averaged with
+            the critics' ``tau``), which then gives the values after a jump in the critic target
+            and the exploration adversary's values (:attr:`value_actor`), as in the authors' code.
     """
 
     actor: MultiTaskActor
     critic: MultiTaskCritic
     critic_target: MultiTaskCritic
+    actor_target: MultiTaskActor | None
 
     def __init__(
         self,
@@ -421,10 +451,16 @@ class MultiTaskPolicy(BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         use_sde: bool = False,
+        critic_layer_norm: bool = False,
+        critic_weight_decay: float = 0.0,
+        target_actor: bool = False,
     ) -> None:
         check_multitask_spaces(observation_space, action_space)
         if use_sde:
             raise ValueError("use_sde: MultiTaskPolicy does not support gSDE")
+        self.critic_layer_norm = boolean(critic_layer_norm, "critic_layer_norm")
+        self.critic_weight_decay = non_negative(critic_weight_decay, "critic_weight_decay")
+        self.target_actor = boolean(target_actor, "target_actor")
         super().__init__(
             observation_space,
             action_space,
@@ -445,22 +481,40 @@ class MultiTaskPolicy(BasePolicy):
         self.features_dim = get_flattened_obs_dim(self.inner_space)
         self.action_dim = int(np.prod(action_space.shape))
         self.actor = MultiTaskActor(observation_space, action_space, pi, activation_fn)
-        self.critic = MultiTaskCritic(
-            self.num_subtasks, self.features_dim, self.action_dim, qf, activation_fn, self.n_critics
-        )
-        self.critic_target = MultiTaskCritic(
-            self.num_subtasks, self.features_dim, self.action_dim, qf, activation_fn, self.n_critics
-        )
+        critics = [
+            MultiTaskCritic(
+                self.num_subtasks,
+                self.features_dim,
+                self.action_dim,
+                qf,
+                activation_fn,
+                self.n_critics,
+                layer_norm=self.critic_layer_norm,
+            )
+            for _ in range(2)
+        ]
+        self.critic, self.critic_target = critics
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
         self.critic_target.train(False)  # as SB3's SAC: the target is only ever evaluated
+        self.actor_target = None
+        if self.target_actor:
+            self.actor_target = MultiTaskActor(observation_space, action_space, pi, activation_fn)
+            self.actor_target.load_state_dict(self.actor.state_dict())
+            self.actor_target.requires_grad_(False)
+            self.actor_target.set_training_mode(False)
         if optimizer_class is th.optim.Adam and not {"fused", "foreach"} & set(self.optimizer_kwargs):
             # One fused kernel per step instead of a loop over the (few, large) stacked tensors.
             self.optimizer_kwargs = {**self.optimizer_kwargs, "fused": True}
         # torch's Optimizer base declares no lr; every optimizer class SB3 takes has one.
         make_optimizer: Callable[..., th.optim.Optimizer] = self.optimizer_class
         self.actor.optimizer = make_optimizer(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
-        self.critic.optimizer = make_optimizer(self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        if self.critic_weight_decay:
+            self.critic.optimizer = th.optim.AdamW(
+                self.critic.parameters(), lr=lr_schedule(1), weight_decay=self.critic_weight_decay, fused=True
+            )
+        else:
+            self.critic.optimizer = make_optimizer(self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
         for optimizer in (self.actor.optimizer, self.critic.optimizer):
             optimizer.register_step_post_hook(_mark_parameters_changed)
         self.set_training_mode(False)
@@ -475,8 +529,25 @@ class MultiTaskPolicy(BasePolicy):
             optimizer_class=self.optimizer_class,
             optimizer_kwargs=self.optimizer_kwargs,
             lr_schedule=self._dummy_schedule,
+            critic_layer_norm=self.critic_layer_norm,
+            critic_weight_decay=self.critic_weight_decay,
+            target_actor=self.target_actor,
         )
         return data
+
+    @property
+    def value_actor(self) -> MultiTaskActor:
+        """The actors whose samples value a post-jump state: ``actor_target`` if kept, else ``actor``."""
+        return self.actor if self.actor_target is None else self.actor_target
+
+    def target_pairs(self) -> tuple[list[th.Tensor], list[th.Tensor]]:
+        """``(online, averaged)`` tensors of every Polyak-averaged copy: critics, and actors if kept."""
+        online: list[th.Tensor] = list(self.critic.parameters())
+        averaged: list[th.Tensor] = list(self.critic_target.parameters())
+        if self.actor_target is not None:
+            online += list(self.actor.parameters())
+            averaged += list(self.actor_target.parameters())
+        return online, averaged
 
     @property
     def device(self) -> th.device:
@@ -535,15 +606,19 @@ class MultiTaskPolicy(BasePolicy):
     def set_precision(self, precision: str) -> None:
         """The matmul precision of the first layers while training: ``"fp32"`` or ``"bf16"``."""
         check_precision(precision, resolved=True)
-        if precision != "fp32" and len(self.first_layers()) != 3:
+        if precision != "fp32" and len(self.first_layers()) != len(self._value_networks()):
             raise ValueError("precision='bf16' needs hidden layers in actor and critics (net_arch must not be empty)")
         self.precision = precision
         self.set_training_mode(self.training)
 
+    def _value_networks(self) -> list[StackedMLP]:
+        networks = [self.actor.latent, self.critic.q_networks, self.critic_target.q_networks]
+        return networks if self.actor_target is None else [*networks, self.actor_target.latent]
+
     def first_layers(self) -> list[StackedLinear]:
-        """The layers that read the (wide) observation: first of the actor, the critics and the targets."""
-        networks = (self.actor.latent, self.critic.q_networks, self.critic_target.q_networks)
-        return [layer for layer in (net.first_layer() for net in networks) if isinstance(layer, StackedLinear)]
+        """The layers that read the (wide) observation: first of the actors, the critics and the targets."""
+        layers = (network.first_layer() for network in self._value_networks())
+        return [layer for layer in layers if isinstance(layer, StackedLinear)]
 
     # ------------------------------------------------------------------ features
     def features(self, observation: th.Tensor) -> th.Tensor:
@@ -557,10 +632,18 @@ class MultiTaskPolicy(BasePolicy):
         return features if dtype == th.float32 else features.to(dtype)
 
     def soft_value(
-        self, features: th.Tensor, ent_coef: th.Tensor, target: bool = True, generator: th.Generator | None = None
+        self,
+        features: th.Tensor,
+        ent_coef: th.Tensor,
+        target: bool = True,
+        generator: th.Generator | None = None,
+        actor: MultiTaskActor | None = None,
     ) -> th.Tensor:
-        """V~(o, k) = min_i Q_i(o, a~; k) - alpha_k log pi_k(a~ | o), a~ ~ pi_k, for stacked ``(K, N, d)`` features."""
-        actions, log_prob = self.actor.action_log_prob(features, generator=generator)
+        """V~(o, k) = min_i Q_i(o, a~; k) - alpha_k log pi_k(a~ | o), a~ ~ pi_k, for stacked ``(K, N, d)`` features.
+
+        ``actor`` samples ``a~`` (default: the current actors).
+        """
+        actions, log_prob = (actor or self.actor).action_log_prob(features, generator=generator)
         critic = self.critic_target if target else self.critic
         return critic(features, actions).min(dim=0).values - ent_coef.view(-1, 1) * log_prob
 
@@ -577,7 +660,8 @@ class MultiTaskPolicy(BasePolicy):
         with th.no_grad():
             candidates = th.as_tensor(np.asarray(candidate_observations), device=self.device)
             features = self.features(candidates).transpose(0, 1)  # (K, M, d): candidate k for subtask k
-            return self.soft_value(features, ent_coef.to(self.device), generator=generator).T.cpu().numpy()
+            values = self.soft_value(features, ent_coef.to(self.device), generator=generator, actor=self.value_actor)
+            return values.T.cpu().numpy()
 
     # ------------------------------------------------------------------ acting
     def route(self, observation: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:

@@ -51,7 +51,15 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
-from robust_options._validation import check_saved_model, discount, entropy_coefficient, positive_int, probability
+from robust_options._validation import (
+    check_saved_model,
+    discount,
+    entropy_coefficient,
+    finite_real,
+    positive,
+    positive_int,
+    probability,
+)
 from robust_options._validation import target_entropy as check_target_entropy
 from robust_options.algos.buffers import MultiTaskBatch, MultiTaskReplayBuffer
 from robust_options.algos.policies import (
@@ -64,7 +72,7 @@ from robust_options.algos.policies import (
     clear_gradients,
     resolve_precision,
 )
-from robust_options.envs.core import Adversary, AdversaryContext
+from robust_options.envs.core import Adversary, AdversaryContext, return_bounds
 from robust_options.envs.game import OptionsView, StagewiseGame
 from robust_options.envs.registry import EnvTable
 
@@ -72,6 +80,34 @@ __all__ = ["PAPER_HYPERPARAMETERS", "ROSAC", "UPDATE_SCHEDULES", "EpsilonGreedyA
 
 UPDATE_SCHEDULES = ("every_step", "per_subtask")
 NEXT_VALUES = ("min", "uniform")
+# The statistics train() logs per subtask (the class docstring says what each is).
+TRAIN_STATISTICS = (
+    "critic_loss",
+    "actor_loss",
+    "ent_coef",
+    "ent_coef_loss",
+    "q_abs_max",
+    "q_abs_mean",
+    "target_q_abs_max",
+    "target_q_abs_mean",
+    "robust_target_mean",
+    "td_error",
+    "critic_grad_norm",
+    "actor_grad_norm",
+    "minimiser",
+)
+
+
+def check_target_clip(value: Any, name: str = "target_clip") -> bool | tuple[float, float]:
+    """``target_clip``: a bool, or finite ``(low, high)`` with ``low < high``."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (tuple, list)) and len(value) == 2:
+        low, high = (finite_real(bound, name) for bound in value)
+        if low < high:
+            return low, high
+    raise ValueError(f"{name} must be True, False or (low, high) with finite low < high, got {value!r}")
+
 
 # The paper's settings (Section 5; keyshor/rosac, test/rooms/masac.py and test/f110_turn/masac.py) for
 # the registered envs, a view of the env table (envs/registry.py, the "rosac" entry of each EnvInfo);
@@ -205,7 +241,24 @@ class ROSAC(OffPolicyAlgorithm):
             subtask keeps its own warm-up: it acts at random until the buffer holds
             ``learning_starts`` rows collected in it, and is updated only from then on. K times
             less arithmetic per env step.
-        policy_kwargs: ``net_arch`` defaults to the paper's hidden sizes for the env.
+        target_clip: clip the critic target to the range every discounted return lies in:
+            ``False`` (default), ``True`` (the range the env's ``reward_bounds``, completion bonus and
+            ``gamma`` imply: :func:`~robust_options.envs.core.return_bounds`), or ``(low, high)``.
+        max_grad_norm: clip each subtask's gradient (its critics', and its actor's) to this norm
+            before each optimiser step (``None``: no clipping). Subtasks are clipped separately, as
+            separate networks would be.
+        policy_kwargs: ``net_arch`` defaults to the paper's hidden sizes for the env. The critics'
+            stabilisers are :class:`MultiTaskPolicy` options: ``critic_layer_norm``,
+            ``critic_weight_decay`` (AdamW) and ``target_actor`` (a Polyak-averaged actor for the
+            values after a jump and the exploration adversary, as the authors' code).
+
+    Training statistics, per subtask (``train/<key>/<subtask>``) and averaged (``train/<key>``):
+    ``critic_loss``, ``actor_loss``, ``ent_coef`` (and ``ent_coef_loss``), ``q_abs_max`` and
+    ``q_abs_mean`` (the critics' |Q| on the batch), ``target_q_abs_max`` and ``target_q_abs_mean``
+    (the target networks' next values V~, jump values included), ``robust_target_mean``,
+    ``td_error`` (mean |Q - y|), ``critic_grad_norm`` and ``actor_grad_norm`` (before clipping),
+    and ``minimiser/<subtask>``: the share of the batch's completing rows whose min over next
+    subtasks ``<subtask>`` attained.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MultiTaskPolicy": MultiTaskPolicy}
@@ -247,6 +300,8 @@ class ROSAC(OffPolicyAlgorithm):
         adversary_sync_freq: int = 1_000,
         precision: str = "auto",
         update_schedule: str = "every_step",
+        target_clip: bool | tuple[float, float] = False,
+        max_grad_norm: float | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -279,6 +334,9 @@ class ROSAC(OffPolicyAlgorithm):
             raise ValueError(f"update_schedule must be one of {UPDATE_SCHEDULES}, got {update_schedule!r}")
         self.precision = check_precision(precision)
         self.update_schedule = update_schedule
+        self.target_clip = check_target_clip(target_clip)
+        self.max_grad_norm = None if max_grad_norm is None else positive(max_grad_norm, "max_grad_norm")
+        self.target_bounds: tuple[float, float] | None = None
 
         if isinstance(getattr(env, "unwrapped", None), StagewiseGame):
             env = OptionsView(env)  # play the options agent; answer the adversary's turns ourselves
@@ -345,11 +403,26 @@ class ROSAC(OffPolicyAlgorithm):
         if self.relabel is True and functions is None:
             raise ValueError("relabel=True, but the env offers no subtask_functions to relabel with")
         self.subtask_functions = functions if self.relabel in ("auto", True) else None
+        self.target_bounds = self._resolve_target_bounds(env)
         self.replay_buffer_kwargs = {
             **self.replay_buffer_kwargs,
             "successors": self.successors,
             "subtask_functions": self.subtask_functions,
         }
+
+    def _resolve_target_bounds(self, env: VecEnv) -> tuple[float, float] | None:
+        """The clip range of the critic target that ``target_clip`` asks for (``None``: no clip)."""
+        if self.target_clip is False:
+            return None
+        if self.target_clip is not True:
+            return cast("tuple[float, float]", self.target_clip)
+        reward_bounds, bonus = (env.get_attr(name, indices=[0])[0] for name in ("reward_bounds", "completion_bonus"))
+        if reward_bounds is None:
+            raise ValueError(
+                "target_clip=True needs an env that declares reward_bounds (robust_options.envs.core); "
+                "pass target_clip=(low, high)"
+            )
+        return return_bounds(reward_bounds, bonus, self.gamma)
 
     @property
     def num_subtasks(self) -> int:
@@ -400,27 +473,45 @@ class ROSAC(OffPolicyAlgorithm):
 
     # ------------------------------------------------------------------ the target
     def robust_target(self, batch: MultiTaskBatch, ent_coef: th.Tensor) -> th.Tensor:
-        """ROSAC's critic target ``(K, B)`` (paper Section 4.2); see the module docstring."""
+        """ROSAC's critic target ``(K, B)`` (paper Section 4.2; the module docstring), clipped by ``target_clip``."""
+        return self._robust_target(batch, ent_coef)[0]
+
+    def _robust_target(
+        self, batch: MultiTaskBatch, ent_coef: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+        """The target, the next values ``(K, B)`` it bootstraps, and each completing row's minimiser ``(M,)``.
+
+        The minimiser is the next subtask whose value the min took (``None`` without completing
+        rows, or with ``next_value="uniform"``).
+        """
         with th.no_grad():
             policy = self.policy
             features = policy.features(batch.next_observations)  # (K, B, d)
             b = features.shape[1]
+            minimiser = None
             if batch.completed_index.numel():
                 # Candidate k of every completing row goes through subtask k's networks, in the same
-                # pass as the next states: (K, B + M, d).
+                # pass as the next states (or, with a target actor, in a pass of their own): (K, B + M, d).
                 candidates = policy.features(batch.candidate_observations).transpose(0, 1)
-                values = policy.soft_value(th.cat([features, candidates], dim=1), ent_coef)
-                next_v, candidate_v = values[:, :b], values[:, b:]
+                if policy.actor_target is None:
+                    values = policy.soft_value(th.cat([features, candidates], dim=1), ent_coef)
+                    next_v, candidate_v = values[:, :b], values[:, b:]
+                else:
+                    next_v = policy.soft_value(features, ent_coef)
+                    candidate_v = policy.soft_value(candidates, ent_coef, actor=policy.actor_target)
                 if self.next_value == "uniform":  # ROSAC_a as in the authors' code: a random allowed next subtask
                     chosen = th.multinomial(batch.candidate_allowed.float(), 1).squeeze(1)
                     jump_v = candidate_v[chosen, th.arange(len(chosen), device=chosen.device)]
                 else:
-                    jump_v = candidate_v.masked_fill(~batch.candidate_allowed.T, float("inf")).min(dim=0).values
+                    jump_v, minimiser = candidate_v.masked_fill(~batch.candidate_allowed.T, float("inf")).min(dim=0)
                 next_v = next_v.reshape(-1).index_copy(0, batch.completed_index, jump_v)
                 next_v = next_v.view_as(batch.rewards)
             else:
                 next_v = policy.soft_value(features, ent_coef)
-            return batch.rewards + self.gamma * (1.0 - batch.terminals) * next_v
+            target = batch.rewards + self.gamma * (1.0 - batch.terminals) * next_v
+            if self.target_bounds is not None:
+                target = target.clamp(*self.target_bounds)
+            return target, next_v, minimiser
 
     # ------------------------------------------------------------------ training
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
@@ -431,9 +522,10 @@ class ROSAC(OffPolicyAlgorithm):
             optimizers.append(self.ent_coef_optimizer)
         self._update_learning_rate(optimizers)
 
-        stats: dict[str, list[th.Tensor]] = {"critic_loss": [], "actor_loss": [], "ent_coef": [], "ent_coef_loss": []}
+        stats: dict[str, list[th.Tensor]] = {key: [] for key in TRAIN_STATISTICS}
         critic_params = list(self.critic.parameters())
-        target_params = list(self.critic_target.parameters())
+        actor_params = list(self.actor.parameters())
+        online_params, target_params = self.policy.target_pairs()
         target_entropy = cast(float, self.target_entropy)  # _setup_model resolved "auto" to a float
         ready = None
         if self.update_schedule == "per_subtask":
@@ -464,13 +556,24 @@ class ROSAC(OffPolicyAlgorithm):
                 ent_coef = self.ent_coef_tensor
             stats["ent_coef"].append(ent_coef)
 
-            target = self.robust_target(batch, ent_coef)
+            target, next_v, minimiser = self._robust_target(batch, ent_coef)
             q_values = self.critic(features, batch.actions)  # (n_critics, K, B)
-            critic_per_subtask = 0.5 * (q_values - target.unsqueeze(0)).pow(2).mean(dim=2).sum(dim=0)
+            td = q_values - target.unsqueeze(0)
+            critic_per_subtask = 0.5 * td.pow(2).mean(dim=2).sum(dim=0)
             clear_gradients(self.critic.optimizer)
             (critic_per_subtask * weights).sum().backward()
+            stats["critic_grad_norm"].append(self._clip_gradients(critic_params))
             adam_step(self.critic.optimizer)
             stats["critic_loss"].append(critic_per_subtask.detach())
+            q_abs = q_values.detach().abs()
+            stats["q_abs_max"].append(q_abs.amax(dim=(0, 2)))
+            stats["q_abs_mean"].append(q_abs.mean(dim=(0, 2)))
+            stats["target_q_abs_max"].append(next_v.abs().amax(dim=1))
+            stats["target_q_abs_mean"].append(next_v.abs().mean(dim=1))
+            stats["robust_target_mean"].append(target.mean(dim=1))
+            stats["td_error"].append(td.detach().abs().mean(dim=(0, 2)))
+            if minimiser is not None:
+                stats["minimiser"].append(th.bincount(minimiser, minlength=self.num_subtasks) / len(minimiser))
 
             # The actor's loss needs no gradient with respect to the critic's weights.
             for param in critic_params:
@@ -479,17 +582,33 @@ class ROSAC(OffPolicyAlgorithm):
             actor_per_subtask = (ent_coef.view(-1, 1) * log_prob - q_pi).mean(dim=1)
             clear_gradients(self.actor.optimizer)
             (actor_per_subtask * weights).sum().backward()
+            stats["actor_grad_norm"].append(self._clip_gradients(actor_params))
             adam_step(self.actor.optimizer)
             for param in critic_params:
                 param.requires_grad_(True)
             stats["actor_loss"].append(actor_per_subtask.detach())
 
             if gradient_step % self.target_update_interval == 0:
-                self._update_target(critic_params, target_params)
+                self._update_target(online_params, target_params)
 
         self._n_updates += gradient_steps
         if gradient_steps:
             self._log_train_stats(stats)
+
+    def _clip_gradients(self, params: Sequence[th.Tensor]) -> th.Tensor:
+        """Each subtask's gradient norm ``(K,)`` over ``params`` (stacked ``(S, ...)``, S a multiple of K),
+        before it is clipped to ``max_grad_norm`` (where set)."""
+        grads = [param.grad for param in params if param.grad is not None]
+        k = self.num_subtasks
+        if not grads:
+            return th.zeros(k, device=self.device)
+        squares = th.cat([grad.flatten(1) for grad in grads], dim=1).pow(2).sum(dim=1)  # (S,)
+        norms = squares.view(-1, k).sum(dim=0).sqrt()  # stack c * K + k belongs to subtask k
+        if self.max_grad_norm is not None:
+            scale = (self.max_grad_norm / (norms + 1e-6)).clamp(max=1.0).repeat(len(squares) // k)
+            for grad in grads:
+                grad.mul_(scale.view(-1, *([1] * (grad.dim() - 1))))
+        return norms
 
     def _update_target(self, params: Sequence[th.Tensor], target_params: Sequence[th.Tensor]) -> None:
         """Polyak averaging ``target <- (1 - tau) target + tau params``, one fused lerp over all tensors.
@@ -507,9 +626,13 @@ class ROSAC(OffPolicyAlgorithm):
         keys = [key for key, values in stats.items() if values]
         # One (keys, K) table and one copy to the host for all of them: per call, not per key.
         means = [stats[key][0] if len(stats[key]) == 1 else th.stack(stats[key]).mean(dim=0) for key in keys]
-        table = th.stack(means).cpu().numpy()
+        table = th.stack([mean.float() for mean in means]).cpu().numpy()
         for key, per_subtask in zip(keys, table):
-            self.logger.record(f"train/{key}", float(per_subtask.mean()))
+            if key == "minimiser":  # shares over next subtasks: no mean over them
+                for name, value in zip(self.subtask_names, per_subtask.tolist()):
+                    self.logger.record(f"train/minimiser/{name}", value)
+                continue
+            self.logger.record(f"train/{key}", float(per_subtask.max() if key.endswith("_max") else per_subtask.mean()))
             for name, value in zip(self.subtask_names, per_subtask.tolist()):
                 self.logger.record(f"train/{key}/{name}", value)
         for name, completions, choices in zip(self.subtask_names, self._completion_counts, self._choice_counts):

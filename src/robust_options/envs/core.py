@@ -7,7 +7,10 @@ such MDP into a ``gymnasium.Env`` whose structure algorithms can read instead of
 
 * ``subtasks`` (the names of Sigma in index order), ``num_subtasks``, ``initial_subtask``
   (an index, or ``None`` for a uniformly random one at every reset), ``successors`` (a ``(K, K)``
-  boolean array: which subtasks may follow which), ``completion_bonus`` (B), ``gamma``.
+  boolean array: which subtasks may follow which), ``completion_bonus`` (B), ``gamma``, and
+  optionally ``reward_bounds`` (``(low, high)``: the range of one step's reward without the
+  bonus, crash penalty included; ``None`` where the env declares none), from which
+  :func:`return_bounds` derives the range of any discounted return.
 * Observations are ``Dict({"observation": <space>, "subtask": Discrete(K)})``.
 * Reaching ``F_sigma`` is **not** a termination: an :class:`Adversary` picks the next subtask, the
   state jumps, and the episode goes on. Crashes terminate. The per-subtask time limit and the
@@ -62,6 +65,7 @@ __all__ = [
     "parse_subtask",
     "parse_task",
     "require_naive_start",
+    "return_bounds",
 ]
 
 
@@ -255,6 +259,22 @@ def require_naive_start(env: gym.Env, who: str) -> MultiTaskEnv:
     return multitask
 
 
+def return_bounds(reward_bounds: tuple[float, float], completion_bonus: float, gamma: float) -> tuple[float, float]:
+    """The range of every discounted return (and so of every value) when rewards lie in ``reward_bounds``.
+
+    A step's reward lies in ``[low, high + B]`` (at most one completion per step), an episode of
+    any length sums ``gamma^t`` times them, so the return lies in
+    ``[min(low, 0) / (1 - gamma), max(high + B, 0) / (1 - gamma)]``.
+    """
+    low, high = (float(bound) for bound in reward_bounds)
+    if not (np.isfinite(low) and np.isfinite(high) and low <= high):
+        raise ValueError(f"reward_bounds must be finite (low, high) with low <= high, got {reward_bounds!r}")
+    gamma = discount(gamma, "gamma")
+    if gamma >= 1.0:
+        raise ValueError("gamma: a return bound needs gamma < 1")
+    return min(low, 0.0) / (1.0 - gamma), max(high + float(completion_bonus), 0.0) / (1.0 - gamma)
+
+
 # --------------------------------------------------------------------------------------------
 # The base env.
 # --------------------------------------------------------------------------------------------
@@ -279,6 +299,8 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
 
     # Envs that draw frames (override ``_draw``) declare ["rgb_array", "human"].
     metadata: dict[str, Any] = {"render_modes": [], "render_fps": 10}
+    #: ``(low, high)``: every step's reward without the completion bonus lies in it (``None``: not declared).
+    reward_bounds: tuple[float, float] | None = None
 
     def __init__(
         self,

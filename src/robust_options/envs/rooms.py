@@ -322,6 +322,9 @@ class RoomsEnv(MultiTaskEnv[np.ndarray]):
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+    # A move ends within one unit of the cell (|x|, |y| <= 7), at most sqrt(12^2 + 7^2) from an exit
+    # centre; the reward is 0 at the centre itself, and a crash costs CRASH_PENALTY more.
+    reward_bounds = (-math.hypot(HALF_CELL + 1.0 + 5.0, HALF_CELL + 1.0) / REWARD_SCALE - CRASH_PENALTY, 0.0)
 
     def __init__(
         self,
