@@ -308,3 +308,40 @@ def test_algorithms_registered_at_run_time_are_accepted(monkeypatch, tmp_path, c
     run = json.loads((run_dir / "run.json").read_text())
     assert run["algo"] == "sac_copy" and not (run_dir / "eval.csv").exists()
     assert not (run_dir / "checkpoints").exists()
+
+
+def test_train_keeps_the_best_model_and_evaluate_certifies_it(trained_runs, capsys):
+    from robust_options.eval.callbacks import worst_case_score
+
+    out = trained_runs[1]
+    run = json.loads((out / "run.json").read_text())
+    with open(out / "eval.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    scores = [worst_case_score({k: float(v) for k, v in row.items() if k.endswith("_success_rate")})[0] for row in rows]
+    best = scores.index(max(scores))  # the first of the best
+    record = json.loads((out / "best_model.json").read_text())
+    assert record["timesteps"] == int(rows[best]["timesteps"]) == run["best_model"]["timesteps"]
+    assert record["score"] == scores[best] and (out / "best_model.zip").is_file()
+
+    code, stdout, _ = run_cli(
+        ["evaluate", str(out), "--best", "--adversary", "random", "--length", "2", "--episodes", "4", "--no-progress"],
+        capsys,
+    )
+    assert code == 0 and f"the one at {record['timesteps']} steps" in stdout and "certified here on seed 1" in stdout
+    result = json.loads((out / "evaluation_random_best_model.json").read_text())
+    assert result["seed"] == 1 and result["model"].endswith("best_model.zip")
+    code, _, err = run_cli(["evaluate", str(out), "--best", "--seed", "0", "--no-progress"], capsys)
+    assert code == 2 and "--seed: 0 is the seed that selected the best model" in err
+    code, _, err = run_cli(["evaluate", str(out), "--best", "--model", str(out / "model.zip")], capsys)
+    assert code == 2 and "not allowed with argument" in err
+
+
+def test_train_says_which_model_it_kept(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["train", "rooms", "--algo", "sac", "--steps", "100", "--out", str(out), *TINY_SAC]
+    argv += ["--eval-freq", "50", "--eval-episodes", "2", "--eval-length", "2", "--mcts-simulations", "5"]
+    code, stdout, _ = run_cli([*argv, "--no-progress"], capsys)
+    assert code == 0
+    best = json.loads((out / "best_model.json").read_text())
+    assert f"kept {out / 'best_model.zip'}: the model at {best['timesteps']} steps" in stdout
+    assert "of the run's 2 evaluations" in stdout and f"robust-options evaluate {out} --best" in stdout

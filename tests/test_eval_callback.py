@@ -196,3 +196,69 @@ def test_bad_arguments():
 
     with pytest.raises(TypeError, match="needs a model with 'predict'"):
         callback.init_callback(NoPredict())
+
+
+def scripted_evaluations(monkeypatch, curve, snapshots):
+    """``evaluate`` replaced by a known curve (per call the next ``{prefix: success rate}``); weights kept."""
+    from types import SimpleNamespace
+
+    from robust_options.eval import callbacks
+
+    calls = iter(value for scores in curve for value in scores.items())
+
+    def fake_evaluate(model, pool, adversary, **kwargs):
+        prefix, rate = next(calls)
+        assert prefix == adversary
+        if prefix == "random":
+            snapshots.append({k: v.clone() for k, v in model.policy.state_dict().items()})
+        return SimpleNamespace(
+            success_rate=rate,
+            success_interval=(rate, rate),
+            mean_subtasks_completed=2 * rate,
+            env_steps=1,
+            worst_task=None if prefix == "random" else ["left", "up"],
+            worst_task_success_rate=None if prefix == "random" else rate,
+        )
+
+    monkeypatch.setattr(callbacks, "evaluate", fake_evaluate)
+
+
+def test_best_model_is_the_evaluation_with_the_best_worst_case(tmp_path, monkeypatch):
+    import json
+
+    from robust_options.algos import ROSAC
+    from robust_options.eval.callbacks import worst_case_score
+
+    # Worst cases 0.1, 0.9, 0.6, 0.9 (a tie: the earlier is kept), 0.2: the best is the second evaluation.
+    curve = [
+        {"random": 0.2, "mcts": 0.1},
+        {"random": 1.0, "mcts": 0.9},
+        {"random": 0.6, "mcts": 0.95},
+        {"random": 1.0, "mcts": 0.9},
+        {"random": 0.3, "mcts": 0.2},
+    ]
+    snapshots: list[dict[str, torch.Tensor]] = []
+    scripted_evaluations(monkeypatch, curve, snapshots)
+    model = ROSAC("MultiTaskPolicy", ENV_ID, learning_starts=20, batch_size=16, seed=0, policy_kwargs={"net_arch": [8]})
+    callback = RobustEvalCallback(ENV_ID, eval_freq=100, length=2, n_episodes=1, best_model_save_path=tmp_path)
+    model.learn(500, callback=callback)
+    assert [row["timesteps"] for row in callback.rows] == [100, 200, 300, 400, 500]
+    assert callback.best is not None and callback.best["timesteps"] == 200
+    assert callback.best["score"] == 0.9 and callback.best["adversary"] == "mcts" and callback.best["evaluation"] == 1
+    best = ROSAC.load(tmp_path / "best_model.zip")
+    state = best.policy.state_dict()
+    for key, value in state.items():
+        assert torch.equal(value, snapshots[1][key]), key
+    assert any(not torch.equal(value, snapshots[3][key]) for key, value in state.items())  # the tie kept the first
+
+    assert json.loads((tmp_path / "best_model.json").read_text())["timesteps"] == 200
+    # A resumed callback finds the same best among the rows it keeps.
+    again = RobustEvalCallback(ENV_ID, eval_freq=100, length=2, n_episodes=1, best_model_save_path=tmp_path)
+    again.rows = [dict(row) for row in callback.rows[:3]]
+    again._restore_best()
+    assert again.best is not None and again.best["timesteps"] == 200
+    # The exhaustive adversary counts by its worst task.
+    row = {"random_success_rate": 0.9, "exhaustive_success_rate": 0.97, "exhaustive_worst_task_success_rate": 0.4}
+    assert worst_case_score(row) == (0.4, "exhaustive")
+    with pytest.raises(ValueError, match="success_rate"):
+        worst_case_score({"timesteps": 3})

@@ -227,7 +227,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=100,
         help="episodes (per task for exhaustive; on the found task for mcts) (100)",
     )
-    evaluate.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
+    evaluate.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="evaluation seed (default 0; with --best, one the selection did not use: its seed + 1)",
+    )
     evaluate.add_argument("--simulations", type=_positive_int, default=1000, help="MCTS budget (1000)")
     evaluate.add_argument("--c", type=_non_negative_float, default=1.414, help="MCTS exploration constant (1.414)")
     evaluate.add_argument("--parallel", type=_positive_int, default=1, help="MCTS simulations run at once (1)")
@@ -236,7 +241,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument("--batch-size", type=_positive_int, default=128, help="env copies stepped together (128)")
     evaluate.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean action")
-    evaluate.add_argument("--model", type=Path, default=None, help="model file (default DIR/model.zip)")
+    model = evaluate.add_mutually_exclusive_group()
+    model.add_argument("--model", type=Path, default=None, help="model file (default DIR/model.zip)")
+    model.add_argument(
+        "--best",
+        action="store_true",
+        help="certify DIR/best_model.zip (the run's most robust evaluation) on a seed its selection did not use",
+    )
     evaluate.add_argument(
         "--json", type=Path, default=None, help="result file (default DIR/evaluation_<adversary>.json)"
     )
@@ -438,9 +449,34 @@ def _load_model(spec: Any, model_path: Path) -> Any:
         raise UsageError(f"--model: could not load {model_path} as a {spec.name} model: {detail}") from None
 
 
+def _best_model(args: argparse.Namespace) -> None:
+    """``--best``: the run's ``best_model.zip`` as ``--model``, and a seed its selection did not use."""
+    record_path = args.run_dir / "best_model.json"
+    if not record_path.is_file():
+        raise UsageError(f"--best: {args.run_dir} has no best_model.json (the run kept no best model: no evaluation?)")
+    record = json.loads(record_path.read_text())
+    selection_seed = int(record["selection_seed"])
+    if args.seed is None:
+        args.seed = selection_seed + 1
+    elif args.seed == selection_seed:
+        raise UsageError(
+            f"--seed: {args.seed} is the seed that selected the best model; certify it on another "
+            f"(default {selection_seed + 1})"
+        )
+    args.model = args.run_dir / "best_model.zip"
+    print(
+        f"best model: the one at {record['timesteps']} steps ({record['score']:.3f} success against "
+        f"{record['adversary']} at evaluation seed {selection_seed}); certified here on seed {args.seed}"
+    )
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from robust_options.eval.evaluate import default_task_length, evaluate
 
+    if args.best:
+        _best_model(args)
+    elif args.seed is None:
+        args.seed = 0
     run, spec, env_id, model_path = _run_model(args)
     out = args.json or args.run_dir / _evaluation_name(args.adversary, model_path, args.run_dir)
     if out.is_dir():

@@ -12,7 +12,10 @@ A run folder (``RunConfig.out``) holds:
   (off-policy algorithms) and ``model_state_<steps>_steps.pkl`` (random generator states, the
   training env's state, the evaluation schedule); the state file is written last, so a checkpoint
   without one is incomplete and never resumed from;
-* ``model.zip``: the final model (or, for an interrupted run, the model when it stopped).
+* ``model.zip``: the final model (or, for an interrupted run, the model when it stopped);
+* ``best_model.zip`` and ``best_model.json``: the model of the evaluation with the best worst-case
+  success rate (:func:`~robust_options.eval.callbacks.worst_case_score`; ties keep the earlier),
+  and which evaluation that was (runs that evaluate only).
 
 Every file is written atomically (:mod:`robust_options._io`).
 
@@ -777,6 +780,7 @@ def train_run(
                 csv_path=out / "eval.csv",
                 adversary_kwargs=run["eval"]["adversary_kwargs"],
                 append=resume,
+                best_model_save_path=out,
                 verbose=1 if log is not None else 0,
             )
             if resume:
@@ -834,8 +838,19 @@ def train_run(
         )
         if eval_callback is not None and eval_callback.rows:
             run["final_evaluation"] = jsonable(eval_callback.rows[-1])
+        best = None if eval_callback is None else eval_callback.best
+        if best is not None:
+            run["best_model"] = {key: best[key] for key in ("timesteps", "score", "adversary", "selection_seed")}
         write_json_atomic(out / "run.json", run)
     say(f"trained {spec.name} on {env_id} for {model.num_timesteps} steps in {run['wall_time_s']:.1f} s")
+    if best is not None:
+        assert eval_callback is not None
+        say(
+            f"kept {out / 'best_model.zip'}: the model at {best['timesteps']} steps, whose worst case "
+            f"({best['score']:.3f} success against {best['adversary']}) is the best of the run's "
+            f"{len(eval_callback.rows)} evaluations (evaluation seed {best['selection_seed']}); certify it on "
+            f"other seeds with: robust-options evaluate {out} --best"
+        )
     say(f"run directory: {out}")
     return run
 

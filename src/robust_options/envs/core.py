@@ -269,9 +269,7 @@ def return_bounds(reward_bounds: tuple[float, float], completion_bonus: float, g
     low, high = (float(bound) for bound in reward_bounds)
     if not (np.isfinite(low) and np.isfinite(high) and low <= high):
         raise ValueError(f"reward_bounds must be finite (low, high) with low <= high, got {reward_bounds!r}")
-    gamma = discount(gamma, "gamma")
-    if gamma >= 1.0:
-        raise ValueError("gamma: a return bound needs gamma < 1")
+    gamma = discount(gamma, "gamma")  # in (0, 1): the geometric sum is finite
     return min(low, 0.0) / (1.0 - gamma), max(high + float(completion_bonus), 0.0) / (1.0 - gamma)
 
 

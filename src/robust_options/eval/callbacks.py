@@ -3,7 +3,11 @@
 :class:`RobustEvalCallback` evaluates the model being trained every ``eval_freq`` environment
 steps against the chosen adversaries (:func:`~robust_options.eval.evaluate`) and appends one row per
 evaluation to a CSV file and to the model's SB3 logger. That CSV is what
-:mod:`robust_options.eval.plots` draws learning curves from.
+:mod:`robust_options.eval.plots` draws learning curves from. With ``best_model_save_path`` it
+also keeps the most robust model seen, as SB3's ``EvalCallback(best_model_save_path=...)`` keeps
+the best-scoring one: ``best_model.zip``, chosen by :func:`worst_case_score` (the lowest success
+rate over the evaluated adversaries; the worst task's for the exhaustive one), with
+``best_model.json`` saying at which step, with what score and why.
 
 Environment steps are counted the same way for every method: ``model.num_timesteps``, the
 environment transitions used for training. Evaluation runs on its own env copies, so its steps are
@@ -35,14 +39,35 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3.common.callbacks import BaseCallback
 
-from robust_options._io import atomic_write
+from robust_options._io import atomic_write, save_model_atomic, write_json_atomic
 from robust_options._validation import positive_int
 from robust_options.envs.core import Adversary
 from robust_options.eval.adversaries import ExhaustiveAdversary, MCTSAdversary
 from robust_options.eval.evaluate import EvaluationResult, default_task_length, evaluate
 from robust_options.eval.rollouts import EnvPool
 
-__all__ = ["RobustEvalCallback"]
+__all__ = ["RobustEvalCallback", "worst_case_score"]
+
+BEST_MODEL = "best_model.zip"
+BEST_MODEL_RECORD = "best_model.json"
+
+
+def worst_case_score(row: Mapping[str, Any]) -> tuple[float, str]:
+    """The worst case of an evaluation row and the adversary that set it: ``(success rate, prefix)``.
+
+    Each adversary's column ``<prefix>_success_rate`` counts, or, where the row has one,
+    ``<prefix>_worst_task_success_rate`` (the exhaustive adversary's worst task); the score is the
+    lowest of them.
+    """
+    scores = {}
+    for key, value in row.items():
+        if key.endswith("_success_rate") and not key.endswith("_worst_task_success_rate"):
+            prefix = key.removesuffix("_success_rate")
+            scores[prefix] = float(row.get(f"{prefix}_worst_task_success_rate", value))
+    if not scores:
+        raise ValueError(f"row: no <adversary>_success_rate column in {sorted(row)}")
+    prefix = min(scores, key=lambda name: scores[name])
+    return scores[prefix], prefix
 
 
 class RobustEvalCallback(BaseCallback):
@@ -68,10 +93,14 @@ class RobustEvalCallback(BaseCallback):
         evaluate_at_end: also evaluate when training ends, unless a row at that step exists.
         append: append to an existing CSV (its header must match) instead of starting it afresh.
         progress_bar: show the evaluation's progress bars.
+        best_model_save_path: a folder: after each evaluation whose :func:`worst_case_score` beats
+            every earlier one, the model is saved there as ``best_model.zip`` (ties keep the earlier
+            model) and ``best_model.json`` records its step, score and row. ``None``: nothing kept.
         verbose: 1 prints a line per evaluation.
 
     Attributes:
         rows: every row written, as dicts (also the CSV's content).
+        best: the record of the best model so far (``best_model.json``'s content), or ``None``.
         wall_time_offset: seconds added to ``wall_time_s`` (a resumed run's earlier training time).
         results: ``(num_timesteps, {prefix: EvaluationResult})`` per evaluation.
     """
@@ -94,6 +123,7 @@ class RobustEvalCallback(BaseCallback):
         evaluate_at_end: bool = True,
         append: bool = False,
         progress_bar: bool = False,
+        best_model_save_path: str | Path | None = None,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose=verbose)
@@ -122,6 +152,8 @@ class RobustEvalCallback(BaseCallback):
         self._training_started = time.perf_counter()
         self._header: list[str] | None = None
         self.wall_time_offset = 0.0  # seconds trained before this learn() call (a resumed run)
+        self.best_model_save_path = None if best_model_save_path is None else Path(best_model_save_path)
+        self.best: dict[str, Any] | None = None
 
     def _named_adversaries(self, adversaries: Any) -> dict[str, str | Adversary]:
         if isinstance(adversaries, (str, Adversary, MCTSAdversary, ExhaustiveAdversary)):
@@ -218,6 +250,7 @@ class RobustEvalCallback(BaseCallback):
         self.results.append((timesteps, results))
         self._next_evaluation = (timesteps // self.eval_freq + 1) * self.eval_freq
         self._write_csv(row)
+        self._keep_if_best(row)
         self._record(row)
         if self.verbose >= 1:
             summary = ", ".join(
@@ -247,6 +280,45 @@ class RobustEvalCallback(BaseCallback):
             writer.writerows(existing or [self._header])
             writer.writerow([row[key] for key in self._header])
 
+    def _candidate(self, row: dict[str, Any], index: int) -> dict[str, Any]:
+        """The best-model record ``row`` (the ``index``-th evaluation) would have."""
+        score, adversary = worst_case_score(row)
+        return {
+            "timesteps": int(row["timesteps"]),
+            "score": score,
+            "adversary": adversary,
+            "evaluation": index,
+            "selection_seed": self.seed,
+            "row": dict(row),
+        }
+
+    def _beats_best(self, record: dict[str, Any]) -> bool:
+        return self.best is None or record["score"] > self.best["score"]
+
+    def _keep_if_best(self, row: dict[str, Any]) -> None:
+        """Save the model as ``best_model.zip`` if ``row``'s worst case beats the best so far."""
+        if self.best_model_save_path is None:
+            return
+        record = self._candidate(row, len(self.rows) - 1)
+        if not self._beats_best(record):
+            return
+        self.best = record
+        self.best_model_save_path.mkdir(parents=True, exist_ok=True)
+        save_model_atomic(self.model, self.best_model_save_path / BEST_MODEL)
+        write_json_atomic(self.best_model_save_path / BEST_MODEL_RECORD, record)
+
+    def _restore_best(self) -> None:
+        """The best of the kept rows (a resumed run), as :meth:`_keep_if_best` chose it.
+
+        The saved ``best_model.zip`` may come from a later step than the resumed one; since the
+        resumed run repeats those steps exactly, it is saved again when its evaluation comes.
+        """
+        self.best = None
+        for index, row in enumerate(self.rows):
+            record = self._candidate(row, index)
+            if self._beats_best(record):
+                self.best = record
+
     def keep_rows_until(self, timesteps: int) -> list[dict[str, Any]]:
         """Resume from ``timesteps``: keep the CSV's rows up to it (dropping later ones), load them into :attr:`rows`.
 
@@ -269,6 +341,7 @@ class RobustEvalCallback(BaseCallback):
                 self.csv_path.unlink()
         self.rows = kept
         self._header = header if kept else None
+        self._restore_best()
         return self.rows
 
     def _record(self, row: dict[str, Any]) -> None:

@@ -1,0 +1,225 @@
+"""ROSAC's stabilisers and training diagnostics (issue 28): each option against a hand or brute-force result."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch as th
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from stable_baselines3.common.logger import KVWriter, Logger
+
+import robust_options  # noqa: F401
+from robust_options.algos import ROSAC
+from robust_options.algos.rosac import TRAIN_STATISTICS
+from robust_options.envs.core import return_bounds
+from robust_options.envs.rooms import RoomsEnv
+from test_rosac import K, hand_batch, small_rosac
+
+
+class Capture(KVWriter):
+    """Keeps every dump of an SB3 logger."""
+
+    def __init__(self) -> None:
+        self.dumps: list[dict[str, object]] = []
+
+    def write(self, key_values, key_excluded, step=0) -> None:
+        self.dumps.append(dict(key_values))
+
+
+def captured_learn(model: ROSAC, steps: int) -> list[dict[str, object]]:
+    capture = Capture()
+    model.set_logger(Logger(folder=None, output_formats=[capture]))
+    model.learn(steps, log_interval=1)
+    return capture.dumps
+
+
+def test_the_diagnostics_are_logged_per_subtask():
+    model = small_rosac(learning_starts=50)
+    dumps = captured_learn(model, 400)
+    logged = {key for dump in dumps for key in dump}
+    names = model.subtask_names
+    for key in set(TRAIN_STATISTICS) - {"ent_coef_loss", "minimiser"}:  # a fixed ent_coef has no loss
+        assert f"train/{key}" in logged, key
+        assert {f"train/{key}/{name}" for name in names} <= logged, key
+    # Completions happen in 400 random steps: the minimiser's shares are logged and sum to 1.
+    shares = [dump for dump in dumps if f"train/minimiser/{names[0]}" in dump]
+    assert shares
+    for dump in shares:
+        assert sum(float(dump[f"train/minimiser/{name}"]) for name in names) == pytest.approx(1.0)
+    last = next(dump for dump in reversed(dumps) if "train/q_abs_max" in dump)
+    # The averaged key of a max is the max over subtasks; of a mean, the mean.
+    assert last["train/q_abs_max"] == pytest.approx(max(last[f"train/q_abs_max/{n}"] for n in names))
+    assert last["train/td_error"] == pytest.approx(np.mean([last[f"train/td_error/{n}"] for n in names]))
+    assert float(last["train/q_abs_max"]) >= float(last["train/q_abs_mean"]) > 0
+
+
+def test_the_diagnostics_change_no_number_of_training():
+    """Logging reads what the update computes: the same seed gives the same weights with any logger."""
+    quiet = small_rosac(learning_starts=50)  # the seed resets the global generators: build, then learn
+    quiet.learn(300)
+    logged = small_rosac(learning_starts=50)
+    captured_learn(logged, 300)
+    for key, value in quiet.policy.state_dict().items():
+        assert th.equal(value, logged.policy.state_dict()[key]), key
+
+
+def test_rooms_reward_bounds_and_the_return_bound():
+    low, high = RoomsEnv.reward_bounds
+    assert high == 0.0
+    assert low == pytest.approx(-math.sqrt(12**2 + 7**2) / 10 - 25)
+    # Rewards in [low, high + B] and gamma 0.99: the discounted sum lies in [low / 0.01, (high + B) / 0.01].
+    assert return_bounds((low, high), 25.0, 0.99) == pytest.approx((low * 100, 2500.0))
+    assert return_bounds((1.0, 2.0), 0.0, 0.5) == pytest.approx((0.0, 4.0))  # positive rewards: 0 is a return
+    with pytest.raises(ValueError, match="reward_bounds"):
+        return_bounds((1.0, -1.0), 0.0, 0.9)
+    with pytest.raises(ValueError, match="gamma"):
+        return_bounds((-1.0, 0.0), 0.0, 1.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    x=st.floats(-7, 7),
+    y=st.floats(-7, 7),
+    crashed=st.booleans(),
+    subtask=st.integers(0, K - 1),
+)
+def test_rooms_rewards_stay_within_reward_bounds(x, y, crashed, subtask):
+    """A move may end anywhere within one unit of the cell: its reward without the bonus lies in ``reward_bounds``."""
+    functions = RoomsEnv().subtask_functions
+    next_observation = np.array([[x, y]], dtype=np.float32) / 6.0
+    reward = functions.reward(next_observation, None, next_observation, np.array([crashed]), np.array([subtask]))[0]
+    if not crashed and functions.is_complete(next_observation, np.array([subtask]))[0]:
+        reward -= functions.completion_bonus
+    low, high = RoomsEnv.reward_bounds
+    assert low - 1e-6 <= reward <= high
+
+
+def test_target_clip_bounds_the_target_on_a_fixed_batch():
+    unclipped, clipped = small_rosac(), small_rosac(target_clip=(-0.3, 0.2))
+    clipped.policy.load_state_dict(unclipped.policy.state_dict())
+    batch, ent = hand_batch(), th.tensor([0.1, 0.2, 0.3])
+    targets = []
+    for model in (unclipped, clipped):
+        th.manual_seed(0)  # the same sampled actions a~
+        targets.append(model.robust_target(batch, ent))
+    assert (targets[0] < -0.3).any() and (targets[0] > 0.2).any()  # the clip has work to do
+    assert th.equal(targets[1], targets[0].clamp(-0.3, 0.2))
+    # True: the return bound the env's reward_bounds, bonus and gamma imply.
+    auto = small_rosac(target_clip=True)
+    assert auto.target_bounds == pytest.approx(return_bounds(RoomsEnv.reward_bounds, 25.0, 0.99))
+
+
+@pytest.mark.parametrize("value", ["yes", (1.0,), (2.0, 1.0), (0.0, math.inf), 3])
+def test_target_clip_refuses_malformed_bounds(value):
+    with pytest.raises(ValueError, match="target_clip"):
+        small_rosac(target_clip=value)
+
+
+def test_target_clip_true_needs_declared_reward_bounds(monkeypatch):
+    monkeypatch.setattr(RoomsEnv, "reward_bounds", None)
+    with pytest.raises(ValueError, match="reward_bounds"):
+        small_rosac(target_clip=True)
+
+
+def test_gradient_clipping_per_subtask_against_brute_force():
+    model = small_rosac(max_grad_norm=0.5)
+    params = list(model.critic.parameters())
+    generator = th.Generator().manual_seed(0)
+    for param in params:
+        param.grad = th.randn(param.shape, generator=generator) * th.tensor([0.01, 1.0, 5.0, 0.01, 1.0, 5.0]).view(
+            -1, *([1] * (param.dim() - 1))
+        )
+    # Stack c * K + k is critic c of subtask k: subtask k's norm covers both critics' stacks.
+    brute = th.stack(
+        [th.sqrt(sum((param.grad[[k, k + K]] ** 2).sum() for param in params)) for k in range(K)]  # type: ignore[misc]
+    )
+    norms = model._clip_gradients(params)
+    assert th.allclose(norms, brute)
+    after = th.stack([th.sqrt(sum((param.grad[[k, k + K]] ** 2).sum() for param in params)) for k in range(K)])  # type: ignore[misc]
+    assert th.allclose(after, th.minimum(brute, th.tensor(0.5)), rtol=1e-4)
+    assert brute[0] < 0.5  # a small gradient is left alone
+
+
+def test_gradient_clipping_trains_and_refuses_non_positive_norms():
+    model = small_rosac(max_grad_norm=1.0, learning_starts=50)
+    dumps = captured_learn(model, 200)
+    assert any("train/critic_grad_norm" in dump for dump in dumps)
+    with pytest.raises(ValueError, match="max_grad_norm"):
+        small_rosac(max_grad_norm=0.0)
+
+
+def test_critic_layer_norm_normalises_every_hidden_layer():
+    model = small_rosac(policy_kwargs=dict(net_arch=[16, 16], critic_layer_norm=True))
+    critic = model.critic
+    features, actions = th.randn(K, 5, 2), th.rand(K, 5, 2) * 2 - 1
+    x = th.cat([features, actions], dim=-1).repeat(2, 1, 1)
+    layers = [m for m in critic.q_networks.net if hasattr(m, "weight") and m.weight is not None]
+    for layer in layers[:-1]:
+        x = th.relu(th.nn.functional.layer_norm(th.baddbmm(layer.bias, x, layer.weight), (layer.out_features,)))
+    last = layers[-1]
+    expected = th.baddbmm(last.bias, x, last.weight).view(2, K, 5)
+    assert th.allclose(critic(features, actions), expected, atol=1e-5)
+    # Bounded whatever the input: |Q| <= sqrt(width) ||w_last|| + |b_last| (normalised features have norm sqrt(width)).
+    huge = critic(features * 1e6, actions).abs()
+    bound = math.sqrt(16) * last.weight.norm(dim=(1, 2)) + last.bias.abs().view(-1)
+    assert (huge.view(-1, 5) <= bound.view(-1, 1) + 1e-4).all()
+    assert model.critic_target.q_networks.net[1].__class__ is th.nn.LayerNorm  # the target too
+    assert not any(isinstance(m, th.nn.LayerNorm) for m in model.actor.modules())
+
+
+def test_critic_weight_decay_is_decoupled():
+    model = small_rosac(policy_kwargs=dict(net_arch=[16, 16], critic_weight_decay=0.1))
+    optimizer = model.critic.optimizer
+    assert isinstance(optimizer, th.optim.AdamW) and optimizer.param_groups[0]["weight_decay"] == 0.1
+    assert type(model.actor.optimizer) is th.optim.Adam  # the actors are not decayed
+    before = [param.detach().clone() for param in model.critic.parameters()]
+    for param in model.critic.parameters():
+        param.grad = th.zeros_like(param)
+    optimizer.step()  # zero gradient: only the decay moves the weights
+    lr = optimizer.param_groups[0]["lr"]
+    for old, param in zip(before, model.critic.parameters()):
+        assert th.allclose(param, old * (1 - lr * 0.1))
+
+
+def test_target_actor_is_polyak_averaged_and_values_jumps():
+    model = small_rosac(learning_starts=50, policy_kwargs=dict(net_arch=[16, 16], target_actor=True))
+    policy = model.policy
+    assert policy.actor_target is not None and policy.value_actor is policy.actor_target
+    for key, value in policy.actor_target.state_dict().items():
+        assert th.equal(value, policy.actor.state_dict()[key])  # starts as a copy
+    model.learn(60)  # learning starts: some updates
+    target_before = {k: v.clone() for k, v in policy.actor_target.state_dict().items()}
+    model.train(gradient_steps=1, batch_size=model.batch_size)
+    for key, value in policy.actor_target.state_dict().items():
+        expected = (1 - model.tau) * target_before[key] + model.tau * policy.actor.state_dict()[key]
+        assert th.allclose(value, expected, atol=1e-6), key
+    # The adversary's values and the jump values come from the averaged actor.
+    candidates = np.random.default_rng(0).uniform(-0.5, 0.5, (K, 2)).astype(np.float32)
+    ent = model.ent_coef_values()
+    values = policy.candidate_values(candidates, ent, generator=th.Generator().manual_seed(1))
+    features = policy.features(th.as_tensor(candidates)[None]).transpose(0, 1)
+    with th.no_grad():
+        expected = policy.soft_value(
+            features, ent, generator=th.Generator().manual_seed(1), actor=policy.actor_target
+        ).T[0]
+    assert np.allclose(values, expected.numpy())
+
+
+def test_stabilisers_survive_save_and_load(tmp_path):
+    model = small_rosac(
+        target_clip=True,
+        max_grad_norm=5.0,
+        policy_kwargs=dict(net_arch=[16, 16], critic_layer_norm=True, critic_weight_decay=0.01, target_actor=True),
+    )
+    model.learn(120)
+    model.save(tmp_path / "model.zip")
+    loaded = ROSAC.load(tmp_path / "model.zip", env=model.get_env())
+    assert loaded.max_grad_norm == 5.0 and loaded.target_bounds == pytest.approx(model.target_bounds)
+    assert loaded.policy.critic_layer_norm and loaded.policy.target_actor
+    assert isinstance(loaded.critic.optimizer, th.optim.AdamW)
+    for key, value in model.policy.state_dict().items():
+        assert th.equal(value, loaded.policy.state_dict()[key]), key
+    loaded.learn(50)
