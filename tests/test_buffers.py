@@ -206,10 +206,10 @@ def test_bytes_per_row_is_close_to_sb3s_dict_buffer():
         + sb3.timeouts.nbytes
     ) / 20_000
     assert sb3_per_row == 52
-    # Our rows: 2 x 8 (observations) + 8 (actions) + 4 + 1 + 1 + 1 + 4 + 1, K = 3 membership
-    # bytes, 4 per index entry, and the candidates of the completing share.
+    # Our rows: 2 x 8 (observations) + 8 (actions) + 4 + 1 + 1 + 1 + 4 + 1 + 1 (subtask timeouts),
+    # K = 3 membership bytes, 4 per index entry, and the candidates of the completing share.
     share = buffer.completed[: buffer.size()].mean()
-    assert buffer.nbytes_per_row() == pytest.approx(36 + 3 + 4 + share * (3 * 8 + 3))
+    assert buffer.nbytes_per_row() == pytest.approx(37 + 3 + 4 + share * (3 * 8 + 3))
     assert buffer.nbytes_per_row() < sb3_per_row
 
 

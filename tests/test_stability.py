@@ -223,3 +223,34 @@ def test_stabilisers_survive_save_and_load(tmp_path):
     for key, value in model.policy.state_dict().items():
         assert th.equal(value, loaded.policy.state_dict()[key]), key
     loaded.learn(50)
+
+
+def test_subtask_timeouts_are_flagged_stored_and_optionally_terminal():
+    """A stall until the subtask's time limit: flagged by the env, stored for its own subtask only, no bootstrap."""
+    env = RoomsEnv(subtask_time_limit=3, initial_subtask="left")
+    env.reset(seed=0)
+    infos = [env.step(np.zeros(2, dtype=np.float32))[4] for _ in range(3)]
+    assert [info.get("subtask_timed_out", False) for info in infos] == [False, False, True]
+
+    model = small_rosac(env=RoomsEnv(subtask_time_limit=3, initial_subtask="left"), learning_starts=10)
+    model.learn(12)  # 12 random moves: some subtask runs out of its 3 steps
+    buffer = model.replay_buffer
+    size = buffer.size()
+    assert buffer.subtask_timeouts[:size].any()
+    assert not (buffer.subtask_timeouts[:size] & buffer.terminals[:size]).any()  # a truncation, not a termination
+    rows = np.flatnonzero(buffer.subtask_timeouts[:size])
+    batch = buffer.batch_from_rows(np.repeat(rows[:1], K).reshape(K, 1))  # the same row for every subtask
+    own = int(buffer.subtasks[rows[0]])
+    assert batch.subtask_timeouts is not None
+    assert batch.subtask_timeouts[:, 0].tolist() == [float(k == own) for k in range(K)]
+    assert batch.terminals.sum() == 0
+    # "terminal": that block's target is its reward alone; the other blocks (and "bootstrap") bootstrap.
+    ent = model.ent_coef_values()
+    bootstrap = model.robust_target(batch, ent)
+    model.subtask_timeouts = "terminal"
+    th.manual_seed(0)
+    terminal = model.robust_target(batch, ent)
+    assert terminal[own, 0] == batch.rewards[own, 0]
+    assert bootstrap[own, 0] != batch.rewards[own, 0]
+    with pytest.raises(ValueError, match="subtask_timeouts"):
+        small_rosac(subtask_timeouts="ignore")

@@ -141,6 +141,9 @@ class MultiTaskBatch:
         candidate_observations: ``(M, K, *obs_shape)`` post-jump observation per candidate next subtask.
         candidate_allowed: ``(M, K)`` bool mask of the allowed next subtasks.
         weights: ``(K,)`` 1.0 for subtasks that had data to sample, 0.0 otherwise.
+        subtask_timeouts: ``(K, B)`` 1.0 where the step was taken in subtask k and the per-subtask
+            time limit truncated it there (``info["subtask_timed_out"]``); a relabelled row is no
+            timeout for the other subtasks. ``None``: not recorded.
     """
 
     observations: th.Tensor
@@ -153,6 +156,7 @@ class MultiTaskBatch:
     candidate_observations: th.Tensor
     candidate_allowed: th.Tensor
     weights: th.Tensor
+    subtask_timeouts: th.Tensor | None = None
 
 
 class _SubtaskRings:
@@ -280,6 +284,7 @@ class MultiTaskReplayBuffer(WrittenRowsPickle, ReplayBuffer):
         # SB3's ReplayBuffer API exposes these; they mirror ``terminals`` / are unused here.
         self.dones = self.terminals
         self.timeouts = np.zeros(n, dtype=bool)
+        self.subtask_timeouts = np.zeros(n, dtype=bool)  # truncated by the subtask's own time limit
         self._index = _SubtaskRings(k, n)
         self._collected = np.zeros(k, dtype=np.int64)  # rows taken in each subtask, now in the buffer
         # Candidate storage grows on demand (doubling): completions are rare and their share is
@@ -321,7 +326,7 @@ class MultiTaskReplayBuffer(WrittenRowsPickle, ReplayBuffer):
 
     _ROW_ARRAYS = (
         "observations", "next_observations", "actions", "rewards", "subtasks", "terminals", "completed", "slots",
-        "timeouts",
+        "timeouts", "subtask_timeouts",
     )  # fmt: skip
     _ROW_FILLS = {"slots": -1}  # no candidates
 
@@ -340,6 +345,8 @@ class MultiTaskReplayBuffer(WrittenRowsPickle, ReplayBuffer):
     def __setstate__(self, state: dict[str, Any]) -> None:
         """Grow the rows and the index back to ``buffer_size``; ``dones`` is ``terminals`` again."""
         restore_unwritten_rows(vars(state["_index"]), ["member"], state["buffer_size"])
+        # Buffers pickled before subtask timeouts were recorded: none recorded.
+        state.setdefault("subtask_timeouts", np.zeros(len(state["terminals"]), dtype=bool))
         super().__setstate__(state)
         self.dones = self.terminals
 
@@ -390,6 +397,7 @@ class MultiTaskReplayBuffer(WrittenRowsPickle, ReplayBuffer):
             self.terminals[row] = done[e] and not timeout and not completed
             self.completed[row] = completed
             self.timeouts[row] = timeout
+            self.subtask_timeouts[row] = bool(info.get("subtask_timed_out", False))
             if completed:
                 slot = self._allocate_slot()
                 self.candidate_observations[slot] = info["candidate_observations"]
@@ -511,6 +519,8 @@ class MultiTaskReplayBuffer(WrittenRowsPickle, ReplayBuffer):
             )
             allowed = self.successors[source]
         weights = (self._index.count > 0).astype(np.float32)
+        own = self.subtasks[rows] == np.arange(k)[:, None]
+        subtask_timeouts = self.subtask_timeouts[rows] & own
         to = self.to_torch
         return MultiTaskBatch(
             observations=to(observations),
@@ -523,6 +533,7 @@ class MultiTaskReplayBuffer(WrittenRowsPickle, ReplayBuffer):
             candidate_observations=to(candidates),
             candidate_allowed=th.as_tensor(allowed, device=self.device),
             weights=to(weights),
+            subtask_timeouts=to(subtask_timeouts.astype(np.float32)),
         )
 
     def to_torch(self, array: np.ndarray, copy: bool = True) -> th.Tensor:

@@ -80,6 +80,7 @@ __all__ = ["PAPER_HYPERPARAMETERS", "ROSAC", "UPDATE_SCHEDULES", "EpsilonGreedyA
 
 UPDATE_SCHEDULES = ("every_step", "per_subtask")
 NEXT_VALUES = ("min", "uniform")
+SUBTASK_TIMEOUTS = ("bootstrap", "terminal")
 # The statistics train() logs per subtask (the class docstring says what each is).
 TRAIN_STATISTICS = (
     "critic_loss",
@@ -244,6 +245,12 @@ class ROSAC(OffPolicyAlgorithm):
         target_clip: clip the critic target to the range every discounted return lies in:
             ``False`` (default), ``True`` (the range the env's ``reward_bounds``, completion bonus and
             ``gamma`` imply: :func:`~robust_options.envs.core.return_bounds`), or ``(low, high)``.
+        subtask_timeouts: what the critic target does at a step the per-subtask time limit truncated
+            (``info["subtask_timed_out"]``): ``"bootstrap"`` (default, as every truncation, and as
+            the authors' code) or ``"terminal"``: no bootstrap, as after a failure, which is what
+            evaluation counts a timeout as. With bootstrapping an option that stalls short of its
+            exit loses only ``(1 - gamma) V`` per step, which the critic's errors can hide
+            (docs/rosac.md, "Stability"). The episode's own step cap always bootstraps.
         max_grad_norm: clip each subtask's gradient (its critics', and its actor's) to this norm
             before each optimiser step (``None``: no clipping). Subtasks are clipped separately, as
             separate networks would be.
@@ -301,6 +308,7 @@ class ROSAC(OffPolicyAlgorithm):
         precision: str = "auto",
         update_schedule: str = "every_step",
         target_clip: bool | tuple[float, float] = False,
+        subtask_timeouts: str = "bootstrap",
         max_grad_norm: float | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -335,6 +343,9 @@ class ROSAC(OffPolicyAlgorithm):
         self.precision = check_precision(precision)
         self.update_schedule = update_schedule
         self.target_clip = check_target_clip(target_clip)
+        if subtask_timeouts not in SUBTASK_TIMEOUTS:
+            raise ValueError(f"subtask_timeouts must be one of {SUBTASK_TIMEOUTS}, got {subtask_timeouts!r}")
+        self.subtask_timeouts = subtask_timeouts
         self.max_grad_norm = None if max_grad_norm is None else positive(max_grad_norm, "max_grad_norm")
         self.target_bounds: tuple[float, float] | None = None
 
@@ -508,7 +519,10 @@ class ROSAC(OffPolicyAlgorithm):
                 next_v = next_v.view_as(batch.rewards)
             else:
                 next_v = policy.soft_value(features, ent_coef)
-            target = batch.rewards + self.gamma * (1.0 - batch.terminals) * next_v
+            terminals = batch.terminals
+            if self.subtask_timeouts == "terminal" and batch.subtask_timeouts is not None:
+                terminals = th.maximum(terminals, batch.subtask_timeouts)
+            target = batch.rewards + self.gamma * (1.0 - terminals) * next_v
             if self.target_bounds is not None:
                 target = target.clamp(*self.target_bounds)
             return target, next_v, minimiser

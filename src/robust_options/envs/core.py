@@ -17,7 +17,9 @@ such MDP into a ``gymnasium.Env`` whose structure algorithms can read instead of
   episode step cap truncate. A fixed task (``reset(options={"task": [...]})``) or a task length
   (``options={"max_subtasks": n}``) that is fully completed terminates with ``is_success=True``.
 * Every step's ``info`` has ``subtasks_completed`` (the count so far in the episode),
-  ``subtask_completed`` (bool) and ``crashed`` (bool). A completing step's ``info`` also has
+  ``subtask_completed`` (bool) and ``crashed`` (bool); a step that the per-subtask time limit
+  truncates also has ``subtask_timed_out=True`` (the subtask failed: evaluation counts it so).
+  A completing step's ``info`` also has
   ``completed_subtask``, ``next_subtask`` (``None`` when the episode ended with the task),
   ``allowed_next_subtasks`` (``(K,)`` bool), ``candidate_observations`` (``(K, *obs_shape)``: the
   post-jump observation for every candidate next subtask) and ``completion_observation`` (the
@@ -628,10 +630,12 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
                     self.history.append(nxt)
 
         self.state = state
+        timed_out = self.subtask_time_limit is not None and self.steps_in_subtask >= self.subtask_time_limit
         truncated = not terminated and (
-            (self.subtask_time_limit is not None and self.steps_in_subtask >= self.subtask_time_limit)
-            or (self.max_episode_steps is not None and self.episode_steps >= self.max_episode_steps)
+            timed_out or (self.max_episode_steps is not None and self.episode_steps >= self.max_episode_steps)
         )
+        if truncated and timed_out:
+            info["subtask_timed_out"] = True
         if terminated and crashed and self._task_length is not None:
             info["is_success"] = False
         elif truncated and self._task_length is not None:
