@@ -118,10 +118,12 @@ def test_target_clip_refuses_malformed_bounds(value):
         small_rosac(target_clip=value)
 
 
-def test_target_clip_true_needs_declared_reward_bounds(monkeypatch):
+def test_options_reading_reward_bounds_need_an_env_declaring_them(monkeypatch):
     monkeypatch.setattr(RoomsEnv, "reward_bounds", None)
-    with pytest.raises(ValueError, match="reward_bounds"):
+    with pytest.raises(ValueError, match=r"target_clip=True .* reward_bounds"):
         small_rosac(target_clip=True)
+    with pytest.raises(ValueError, match='subtask_timeouts="fail" needs an env that declares reward_bounds'):
+        small_rosac(subtask_timeouts="fail")
 
 
 def test_gradient_clipping_per_subtask_against_brute_force():
@@ -246,11 +248,20 @@ def test_subtask_timeouts_are_flagged_stored_and_optionally_terminal():
     assert batch.terminals.sum() == 0
     # "terminal": that block's target is its reward alone; the other blocks (and "bootstrap") bootstrap.
     ent = model.ent_coef_values()
+    th.manual_seed(0)  # the same sampled actions a~ for every variant
     bootstrap = model.robust_target(batch, ent)
     model.subtask_timeouts = "terminal"
     th.manual_seed(0)
     terminal = model.robust_target(batch, ent)
     assert terminal[own, 0] == batch.rewards[own, 0]
     assert bootstrap[own, 0] != batch.rewards[own, 0]
+    # "fail": valued as the worst step the env declares (on Rooms, a crash at the farthest point).
+    model.subtask_timeouts, model.failure_reward = "fail", RoomsEnv.reward_bounds[0]
+    th.manual_seed(0)
+    fail = model.robust_target(batch, ent)
+    assert fail[own, 0] == pytest.approx(RoomsEnv.reward_bounds[0])
+    others = [k for k in range(K) if k != own]
+    assert th.equal(fail[others], terminal[others]) and th.equal(fail[others], bootstrap[others])
+    assert small_rosac(subtask_timeouts="fail").failure_reward == RoomsEnv.reward_bounds[0]
     with pytest.raises(ValueError, match="subtask_timeouts"):
         small_rosac(subtask_timeouts="ignore")

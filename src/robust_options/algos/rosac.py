@@ -80,7 +80,7 @@ __all__ = ["PAPER_HYPERPARAMETERS", "ROSAC", "UPDATE_SCHEDULES", "EpsilonGreedyA
 
 UPDATE_SCHEDULES = ("every_step", "per_subtask")
 NEXT_VALUES = ("min", "uniform")
-SUBTASK_TIMEOUTS = ("bootstrap", "terminal")
+SUBTASK_TIMEOUTS = ("bootstrap", "fail", "terminal")
 # The statistics train() logs per subtask (the class docstring says what each is).
 TRAIN_STATISTICS = (
     "critic_loss",
@@ -246,11 +246,15 @@ class ROSAC(OffPolicyAlgorithm):
             ``False`` (default), ``True`` (the range the env's ``reward_bounds``, completion bonus and
             ``gamma`` imply: :func:`~robust_options.envs.core.return_bounds`), or ``(low, high)``.
         subtask_timeouts: what the critic target does at a step the per-subtask time limit truncated
-            (``info["subtask_timed_out"]``): ``"bootstrap"`` (default, as every truncation, and as
-            the authors' code) or ``"terminal"``: no bootstrap, as after a failure, which is what
-            evaluation counts a timeout as. With bootstrapping an option that stalls short of its
-            exit loses only ``(1 - gamma) V`` per step, which the critic's errors can hide
-            (docs/rosac.md, "Stability"). The episode's own step cap always bootstraps.
+            (``info["subtask_timed_out"]``; evaluation counts such a timeout as a failure):
+            ``"bootstrap"`` (default, as every truncation, and as the authors' code);
+            ``"fail"``: the step ends the target with the lowest one-step reward the env declares
+            (its ``reward_bounds``: on Rooms and F1/10th, a crash), no bootstrap; or
+            ``"terminal"``: no bootstrap, the step's own reward (measured: where step rewards are
+            negative, the options learn to time out; docs/rosac.md, "Stability"). With
+            bootstrapping an option that stalls short of its exit loses only about
+            ``(1 - gamma) V`` per step, which the critic's errors can hide. The episode's own step
+            cap always bootstraps.
         max_grad_norm: clip each subtask's gradient (its critics', and its actor's) to this norm
             before each optimiser step (``None``: no clipping). Subtasks are clipped separately, as
             separate networks would be.
@@ -348,6 +352,7 @@ class ROSAC(OffPolicyAlgorithm):
         self.subtask_timeouts = subtask_timeouts
         self.max_grad_norm = None if max_grad_norm is None else positive(max_grad_norm, "max_grad_norm")
         self.target_bounds: tuple[float, float] | None = None
+        self.failure_reward: float | None = None  # subtask_timeouts="fail": the env's lowest step reward
 
         if isinstance(getattr(env, "unwrapped", None), StagewiseGame):
             env = OptionsView(env)  # play the options agent; answer the adversary's turns ourselves
@@ -415,11 +420,26 @@ class ROSAC(OffPolicyAlgorithm):
             raise ValueError("relabel=True, but the env offers no subtask_functions to relabel with")
         self.subtask_functions = functions if self.relabel in ("auto", True) else None
         self.target_bounds = self._resolve_target_bounds(env)
+        self.failure_reward = self._resolve_failure_reward(env)
         self.replay_buffer_kwargs = {
             **self.replay_buffer_kwargs,
             "successors": self.successors,
             "subtask_functions": self.subtask_functions,
         }
+
+    def _declared_reward_bounds(self, env: VecEnv, argument: str) -> tuple[float, float]:
+        reward_bounds = env.get_attr("reward_bounds", indices=[0])[0]
+        if reward_bounds is None:
+            raise ValueError(
+                f"{argument} needs an env that declares reward_bounds (robust_options.envs.core's contract)"
+            )
+        return cast("tuple[float, float]", tuple(float(bound) for bound in reward_bounds))
+
+    def _resolve_failure_reward(self, env: VecEnv) -> float | None:
+        """The target of a timed-out step under ``subtask_timeouts="fail"``: the lowest one-step reward."""
+        if self.subtask_timeouts != "fail":
+            return None
+        return self._declared_reward_bounds(env, 'subtask_timeouts="fail"')[0]
 
     def _resolve_target_bounds(self, env: VecEnv) -> tuple[float, float] | None:
         """The clip range of the critic target that ``target_clip`` asks for (``None``: no clip)."""
@@ -427,13 +447,8 @@ class ROSAC(OffPolicyAlgorithm):
             return None
         if self.target_clip is not True:
             return cast("tuple[float, float]", self.target_clip)
-        reward_bounds, bonus = (env.get_attr(name, indices=[0])[0] for name in ("reward_bounds", "completion_bonus"))
-        if reward_bounds is None:
-            raise ValueError(
-                "target_clip=True needs an env that declares reward_bounds (robust_options.envs.core); "
-                "pass target_clip=(low, high)"
-            )
-        return return_bounds(reward_bounds, bonus, self.gamma)
+        reward_bounds = self._declared_reward_bounds(env, "target_clip=True (or pass target_clip=(low, high))")
+        return return_bounds(reward_bounds, env.get_attr("completion_bonus", indices=[0])[0], self.gamma)
 
     @property
     def num_subtasks(self) -> int:
@@ -519,10 +534,13 @@ class ROSAC(OffPolicyAlgorithm):
                 next_v = next_v.view_as(batch.rewards)
             else:
                 next_v = policy.soft_value(features, ent_coef)
-            terminals = batch.terminals
-            if self.subtask_timeouts == "terminal" and batch.subtask_timeouts is not None:
-                terminals = th.maximum(terminals, batch.subtask_timeouts)
-            target = batch.rewards + self.gamma * (1.0 - terminals) * next_v
+            rewards, terminals = batch.rewards, batch.terminals
+            if self.subtask_timeouts != "bootstrap" and batch.subtask_timeouts is not None:
+                timed_out = batch.subtask_timeouts
+                terminals = th.maximum(terminals, timed_out)
+                if self.failure_reward is not None:
+                    rewards = th.where(timed_out > 0, th.full_like(rewards, self.failure_reward), rewards)
+            target = rewards + self.gamma * (1.0 - terminals) * next_v
             if self.target_bounds is not None:
                 target = target.clamp(*self.target_bounds)
             return target, next_v, minimiser
