@@ -545,3 +545,23 @@ def test_committed_sweeps_hold_the_runs_their_summaries_count(sweep, tmp_path):
                 (target / name).write_text((folder / name).read_text())
     aggregate(copy, figure=False)
     assert json.loads((copy / "summary.json").read_text())["methods"] == committed["methods"]
+
+
+def test_robustness_statistics_by_hand():
+    from robust_options.experiments.aggregate import robustness
+
+    steps = np.array([50, 100, 150, 200, 250, 300])
+    curve = {"timesteps": steps, "mcts_success_rate": np.array([0.1, 0.95, 0.4, 0.92, np.nan, 1.0])}
+    result = robustness(curve, budget=300)
+    # Reached 0.9 at 100; after it 0.95, 0.4, 0.92, 1.0 (the missing value left out): worst 0.4, 3 of 4 at 0.9+.
+    assert result == {
+        "first_reaching": 100,
+        "worst_after_reaching": 0.4,
+        "share_after_reaching": 0.75,
+        "late_mean": pytest.approx((0.4 + 0.92 + 1.0) / 3),  # the window [150, 300]
+        "late_evaluations": 3,
+    }
+    never = robustness({"timesteps": steps, "mcts_success_rate": np.full(6, 0.5)}, budget=300)
+    assert never["first_reaching"] is None and never["worst_after_reaching"] is None
+    assert never["late_mean"] == 0.5
+    assert robustness(None, budget=300) is None

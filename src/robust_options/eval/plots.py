@@ -171,6 +171,7 @@ def learning_curve_figure(
     panels: Sequence[Panel] = PAPER_PANELS,
     title: str | None = None,
     task_length: int | None = None,
+    seed_lines: bool = False,
 ) -> Any:
     """The :class:`matplotlib.figure.Figure` that :func:`plot_learning_curves` saves (same arguments)."""
     from matplotlib.figure import Figure
@@ -207,6 +208,10 @@ def learning_curve_figure(
             axis.fill_between(
                 curve.steps, curve.mean - curve.std, curve.mean + curve.std, color=colour, alpha=0.15, linewidth=0
             )
+            if seed_lines:  # each run thinly under the mean: a dip of one seed shows as itself
+                for table in method_tables:
+                    if panel.column in table:
+                        axis.plot(table["timesteps"], table[panel.column], color=colour, alpha=0.35, linewidth=0.6)
         if not axis.lines:
             axis.text(0.5, 0.5, f"no '{panel.column}' column", ha="center", va="center", transform=axis.transAxes)
         axis.set_title(panel.title, fontsize=10)
@@ -245,6 +250,7 @@ def plot_learning_curves(
     title: str | None = None,
     dpi: int = 150,
     task_length: int | None = None,
+    seed_lines: bool = False,
 ) -> Path:
     """Draw the learning curves of several methods x seeds as mean +- std, one panel per metric.
 
@@ -255,13 +261,14 @@ def plot_learning_curves(
         title: a figure title.
         dpi: resolution of raster output.
         task_length: the top of the subtasks panel (default: read from the runs, see the module docstring).
+        seed_lines: also draw every run's own curve, thin, in its method's colour.
 
     Returns the path written. A panel whose column no run has says so instead of a curve.
     """
     out = Path(out)
     if out.suffix.lower() not in _FORMATS:
         raise ValueError(f"out: the figure must end in one of {_FORMATS}, got {out.name!r}")
-    figure = learning_curve_figure(runs, panels=panels, title=title, task_length=task_length)
+    figure = learning_curve_figure(runs, panels=panels, title=title, task_length=task_length, seed_lines=seed_lines)
     out.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(out, dpi=dpi)
     return out

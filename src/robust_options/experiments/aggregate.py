@@ -9,6 +9,12 @@ For every method (and settings) of a sweep, its seeds' ``eval.csv`` files give:
   (over seeds, ``ddof=0`` as in the figure) and the number of seeds, at each of the spec's budgets
   and at the end of training.
 
+They also hold, per method and seed, how robust its learning was against the MCTS adversary
+(:func:`robustness`): the first evaluation reaching ``ROBUST_THRESHOLD`` (0.9), the worst
+evaluation after it and the share of evaluations after it at or above the threshold, and the mean
+over a late window (the last half of the run's step budget), so that no headline rests on one end
+point; the figure draws every seed's own curve under the mean.
+
 A run's value at a budget is its learning curve linearly interpolated at that many env steps (the
 figure's rule), and is missing if the run's evaluations do not reach the budget; its value at the
 end is its last evaluation. Missing evaluations (a run never started, an empty or absent
@@ -29,10 +35,43 @@ import numpy as np
 from robust_options._io import write_report
 from robust_options.eval.plots import PAPER_PANELS, load_eval_csv, plot_learning_curves
 
-__all__ = ["METRICS", "aggregate", "metric_at", "read_curve", "summarise"]
+__all__ = ["METRICS", "ROBUST_THRESHOLD", "aggregate", "metric_at", "read_curve", "robustness", "summarise"]
 
 #: the summarised metrics: the eval.csv columns of the paper's three panels.
 METRICS: tuple[str, ...] = tuple(panel.column for panel in PAPER_PANELS)
+#: success against MCTS that counts as robust in :func:`robustness`.
+ROBUST_THRESHOLD = 0.9
+ROBUST_METRIC = "mcts_success_rate"
+
+
+def robustness(
+    curve: Mapping[str, np.ndarray] | None,
+    budget: int,
+    metric: str = ROBUST_METRIC,
+    threshold: float = ROBUST_THRESHOLD,
+) -> dict[str, Any] | None:
+    """How one run's ``metric`` held: reaching ``threshold``, and the late window ``[budget / 2, budget]``.
+
+    Returns ``{"first_reaching", "worst_after_reaching", "share_after_reaching", "late_mean",
+    "late_evaluations"}`` (the first three ``None`` where the run never reached the threshold;
+    ``late_mean`` ``None`` without an evaluation in the window), or ``None`` without a curve.
+    """
+    if curve is None or metric not in curve:
+        return None
+    steps = np.asarray(curve["timesteps"], dtype=float)
+    values = np.asarray(curve[metric], dtype=float)
+    finite = np.isfinite(values)
+    steps, values = steps[finite], values[finite]
+    reached = np.flatnonzero(values >= threshold)
+    late = values[(steps >= budget / 2) & (steps <= budget)]
+    after = values[reached[0] :] if len(reached) else None
+    return {
+        "first_reaching": int(steps[reached[0]]) if len(reached) else None,
+        "worst_after_reaching": None if after is None else float(after.min()),
+        "share_after_reaching": None if after is None else float((after >= threshold).mean()),
+        "late_mean": float(late.mean()) if len(late) else None,
+        "late_evaluations": len(late),
+    }
 
 
 def read_curve(path: str | Path) -> dict[str, np.ndarray] | None:
@@ -145,6 +184,19 @@ def _figure_groups(
     return groups, left_out
 
 
+def _robustness_over_seeds(seeds: Mapping[str, dict[str, Any] | None]) -> dict[str, Any]:
+    """Over a method's seeds: the late window's mean ± std, how many reached the threshold, the worst after."""
+    runs = [value for value in seeds.values() if value is not None]
+    late = {seed: value["late_mean"] if value else None for seed, value in seeds.items()}
+    reached = [value for value in runs if value["first_reaching"] is not None]
+    return {
+        "late_mean": _statistics({int(seed): value for seed, value in late.items()}),
+        "seeds_reaching": len(reached),
+        "seeds_evaluated": len(runs),
+        "worst_after_reaching": min((value["worst_after_reaching"] for value in reached), default=None),
+    }
+
+
 def _run_state(folder: Path) -> str:
     path = folder / "run.json"
     if not path.is_file():
@@ -206,6 +258,36 @@ def _markdown(report: Mapping[str, Any]) -> str:
         for method in report["methods"].values():
             cells = [_format(method["budgets"][str(b)][metric]) for b in budgets] + [_format(method["final"][metric])]
             lines.append(f"| {method['label']} | " + " | ".join(cells) + " |")
+    lines += ["", f"## Robustness: success vs MCTS, threshold {ROBUST_THRESHOLD}", ""]
+    lines.append(
+        "Per seed: the first evaluation at or above the threshold, the worst evaluation from then on and "
+        "the share of those at or above it, and the mean over the late window (the last half of the "
+        "run's step budget)."
+    )
+    lines += [
+        "",
+        "| method | seed | first reaching | worst after | share after | late mean |",
+        "|---|---|---|---|---|---|",
+    ]
+    for method in report["methods"].values():
+        for seed, value in method["robustness"]["seeds"].items():
+            if value is None:
+                lines.append(f"| {method['label']} | {seed} | - | - | - | - |")
+                continue
+            first = "never" if value["first_reaching"] is None else _steps(value["first_reaching"])
+            worst = "-" if value["worst_after_reaching"] is None else f"{value['worst_after_reaching']:.2f}"
+            share = "-" if value["share_after_reaching"] is None else f"{value['share_after_reaching']:.2f}"
+            late = "-" if value["late_mean"] is None else f"{value['late_mean']:.2f}"
+            lines.append(f"| {method['label']} | {seed} | {first} | {worst} | {share} | {late} |")
+    lines += ["", "| method | late mean over seeds | seeds reaching | worst after reaching, any seed |"]
+    lines.append("|---|---|---|---|")
+    for method in report["methods"].values():
+        summary = method["robustness"]
+        worst = summary["worst_after_reaching"]
+        lines.append(
+            f"| {method['label']} | {_format(summary['late_mean'])} | {summary['seeds_reaching']} of "
+            f"{summary['seeds_evaluated']} | {'-' if worst is None else f'{worst:.2f}'} |"
+        )
     missing = [
         f"- {method['label']}: seeds {stats['missing_seeds']} have no value at the end"
         for method in report["methods"].values()
@@ -264,6 +346,14 @@ def aggregate(out: str | Path, *, budgets: Sequence[int] | None = None, figure: 
     statistics = summarise(curves, budgets)
     for key, method in methods.items():
         method.update(statistics[key])
+    for run in manifest["runs"]:
+        per_seed = methods[run["key"]].setdefault("robustness", {"seeds": {}})["seeds"]
+        curve = curves[run["key"]][int(run["seed"])]
+        # The run's budget (a manifest without one: its furthest evaluation).
+        budget = run.get("steps") or (int(curve["timesteps"][-1]) if curve is not None else 0)
+        per_seed[str(run["seed"])] = robustness(curve, int(budget))
+    for method in methods.values():
+        method["robustness"].update(_robustness_over_seeds(method["robustness"]["seeds"]))
     report: dict[str, Any] = {
         "experiment": manifest["experiment"],
         "out": str(out),
@@ -291,7 +381,7 @@ def aggregate(out: str | Path, *, budgets: Sequence[int] | None = None, figure: 
             report["figures"] = []
             for suffix in (".png", ".pdf"):
                 try:
-                    path = plot_learning_curves(groups, out / f"figure{suffix}", title=title)
+                    path = plot_learning_curves(groups, out / f"figure{suffix}", title=title, seed_lines=True)
                 except ValueError as error:
                     report["figure_note"] = f"No figure: {error}."
                     break
