@@ -263,5 +263,16 @@ def test_subtask_timeouts_are_flagged_stored_and_optionally_terminal():
     others = [k for k in range(K) if k != own]
     assert th.equal(fail[others], terminal[others]) and th.equal(fail[others], bootstrap[others])
     assert small_rosac(subtask_timeouts="fail").failure_reward == RoomsEnv.reward_bounds[0]
+    # "pessimistic": min(V(s'), 0) bootstrapped, so r + gamma min(V, 0), against the bootstrap's r + gamma V.
+    model.subtask_timeouts, model.failure_reward = "pessimistic", None
+    th.manual_seed(0)
+    pessimistic = model.robust_target(batch, ent)
+    next_v = (bootstrap[own, 0] - batch.rewards[own, 0]) / model.gamma
+    assert pessimistic[own, 0] == pytest.approx((batch.rewards[own, 0] + model.gamma * next_v.clamp(max=0)).item())
+    assert th.equal(pessimistic[others], bootstrap[others])
+    for value in (-3.0, 5.0):  # a negative next value is kept, a positive one forfeited
+        model.policy.soft_value = lambda features, ent_coef, v=value, **kw: th.full(features.shape[:2], v)
+        expected = batch.rewards[own, 0] + model.gamma * min(value, 0.0)
+        assert model.robust_target(batch, ent)[own, 0] == pytest.approx(expected.item())
     with pytest.raises(ValueError, match="subtask_timeouts"):
         small_rosac(subtask_timeouts="ignore")

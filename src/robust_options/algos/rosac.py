@@ -80,7 +80,7 @@ __all__ = ["PAPER_HYPERPARAMETERS", "ROSAC", "UPDATE_SCHEDULES", "EpsilonGreedyA
 
 UPDATE_SCHEDULES = ("every_step", "per_subtask")
 NEXT_VALUES = ("min", "uniform")
-SUBTASK_TIMEOUTS = ("bootstrap", "fail", "terminal")
+SUBTASK_TIMEOUTS = ("bootstrap", "pessimistic", "terminal", "fail")
 # The statistics train() logs per subtask (the class docstring says what each is).
 TRAIN_STATISTICS = (
     "critic_loss",
@@ -247,14 +247,17 @@ class ROSAC(OffPolicyAlgorithm):
             ``gamma`` imply: :func:`~robust_options.envs.core.return_bounds`), or ``(low, high)``.
         subtask_timeouts: what the critic target does at a step the per-subtask time limit truncated
             (``info["subtask_timed_out"]``; evaluation counts such a timeout as a failure):
-            ``"bootstrap"`` (default, as every truncation, and as the authors' code);
-            ``"fail"``: the step ends the target with the lowest one-step reward the env declares
-            (its ``reward_bounds``: on Rooms and F1/10th, a crash), no bootstrap; or
-            ``"terminal"``: no bootstrap, the step's own reward (measured: where step rewards are
-            negative, the options learn to time out; docs/rosac.md, "Stability"). With
-            bootstrapping an option that stalls short of its exit loses only about
-            ``(1 - gamma) V`` per step, which the critic's errors can hide. The episode's own step
-            cap always bootstraps.
+            ``"bootstrap"`` (default, as every truncation, and as the authors' code): the value
+            of the next state, as if the game went on; ``"pessimistic"``: the worse of the game
+            going on and the game ending there, ``min(V(s'), 0)``: while values are negative (early
+            on) as ``"bootstrap"``, so timing out escapes no step cost, and once they are positive
+            a timeout forfeits them, so stalling short of an exit is no longer nearly free (with
+            bootstrapping it loses only about ``(1 - gamma) V`` per step, which the critic's
+            errors hide); ``"terminal"``: no bootstrap, the game ends (measured: the options learn
+            to time out while values are negative); ``"fail"``: no bootstrap and the lowest step
+            reward the env declares (``reward_bounds``: on Rooms and F1/10th, a crash; measured:
+            an option that has not yet completed learns to crash early). docs/rosac.md,
+            "Stability", has the measurements. The episode's own step cap always bootstraps.
         max_grad_norm: clip each subtask's gradient (its critics', and its actor's) to this norm
             before each optimiser step (``None``: no clipping). Subtasks are clipped separately, as
             separate networks would be.
@@ -536,10 +539,13 @@ class ROSAC(OffPolicyAlgorithm):
                 next_v = policy.soft_value(features, ent_coef)
             rewards, terminals = batch.rewards, batch.terminals
             if self.subtask_timeouts != "bootstrap" and batch.subtask_timeouts is not None:
-                timed_out = batch.subtask_timeouts
-                terminals = th.maximum(terminals, timed_out)
+                timed_out = batch.subtask_timeouts > 0
+                if self.subtask_timeouts == "pessimistic":
+                    next_v = th.where(timed_out, next_v.clamp(max=0.0), next_v)
+                else:
+                    terminals = th.maximum(terminals, batch.subtask_timeouts)
                 if self.failure_reward is not None:
-                    rewards = th.where(timed_out > 0, th.full_like(rewards, self.failure_reward), rewards)
+                    rewards = th.where(timed_out, th.full_like(rewards, self.failure_reward), rewards)
             target = rewards + self.gamma * (1.0 - terminals) * next_v
             if self.target_bounds is not None:
                 target = target.clamp(*self.target_bounds)
