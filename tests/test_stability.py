@@ -276,3 +276,27 @@ def test_subtask_timeouts_are_flagged_stored_and_optionally_terminal():
         assert model.robust_target(batch, ent)[own, 0] == pytest.approx(expected.item())
     with pytest.raises(ValueError, match="subtask_timeouts"):
         small_rosac(subtask_timeouts="ignore")
+
+
+@pytest.mark.parametrize("action", ["throttle_steering", "steering"])
+def test_f110_rewards_stay_within_reward_bounds(action):
+    """Random driving from random starts, full throttle included: each step's reward without the bonus in bounds."""
+    from robust_options.envs.f110 import F110Env
+
+    env = F110Env(action=action)
+    low, high = F110Env.reward_bounds
+    assert low == -100.0 and high == pytest.approx(-3 + 10 * math.sqrt(2) * 0.52)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    rewards = []
+    for _ in range(400):
+        act = env.action_space.sample()
+        if action == "throttle_steering" and rng.random() < 0.5:  # full throttle half the time
+            act[0] = 1.0
+        _, reward, terminated, truncated, info = env.step(act)
+        rewards.append(reward - (env.completion_bonus if info["subtask_completed"] else 0.0))
+        if terminated or truncated:
+            env.reset()
+    assert low <= min(rewards) and max(rewards) <= high
+    assert max(rewards) > 0  # the bound is not vacuous: fast progress does pay
