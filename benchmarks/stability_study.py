@@ -15,7 +15,10 @@ For every run of a ``robust-options reproduce`` sweep directory (``DIR/sweep.jso
 
     python benchmarks/stability_study.py /work/sweeps/rooms-stability --name stability_rooms
 
-writes ``results/NAME.{json,md}`` (with the machine it ran on) and prints the Markdown.
+writes ``results/NAME.{json,md}`` (with the machine it ran on) and prints the Markdown. With
+``--diagnostics DIR`` it also writes, per run, ``DIR/<method>_seed<k>.csv``: the training
+diagnostics of its SB3 logs (docs/rosac.md, "Logged keys") every ``--every`` env steps, the
+evidence behind docs/rosac.md's "Stability" in a form small enough to commit.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from robust_options._io import write_report
+from robust_options._io import atomic_write, write_report
 from robust_options.eval.rollouts import jsonable
 from robust_options.experiments.aggregate import read_curve, robustness
 
@@ -52,6 +55,40 @@ def update_counts(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
                     updates.append(float(row["train/n_updates"]))
     order = np.argsort(steps, kind="stable")
     return np.asarray(steps)[order], np.asarray(updates)[order]
+
+
+DIAGNOSTIC_PREFIXES = ("train/", "rollout/completions/", "rollout/ep_len_mean", "rollout/ep_rew_mean")
+
+
+def write_diagnostics(run_dir: Path, path: Path, every: int) -> int:
+    """The run's logged diagnostics, a row per ``every`` env steps (the first past each), 5 digits; rows written."""
+    rows: list[dict[str, str]] = []
+    for log in sorted((run_dir / "logs").glob("progress*.csv")):
+        with log.open(newline="") as handle:
+            rows += [row for row in csv.DictReader(handle) if row.get("train/q_abs_max")]
+    rows.sort(key=lambda row: float(row["time/total_timesteps"]))
+    kept, next_step = [], 0.0
+    for row in rows:
+        if float(row["time/total_timesteps"]) >= next_step:
+            kept.append(row)
+            next_step = (float(row["time/total_timesteps"]) // every + 1) * every
+    if not kept:
+        return 0
+    logged = {key for row in kept for key in row if key.startswith(DIAGNOSTIC_PREFIXES) and "/n_updates" not in key}
+    columns = ["time/total_timesteps", *sorted(logged)]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path, newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows({key: _short(row.get(key, "")) for key in columns} for row in kept)
+    return len(kept)
+
+
+def _short(text: str) -> str:
+    try:
+        return f"{float(text):.5g}"
+    except ValueError:
+        return text
 
 
 def exhaustive_worst(run_dir: Path, episodes: int) -> float | None:
@@ -153,8 +190,16 @@ def main() -> None:
     parser.add_argument("sweep", type=Path, help="a reproduce sweep directory")
     parser.add_argument("--episodes", type=int, default=20, help="exhaustive episodes per task (20)")
     parser.add_argument("--name", default="stability_rooms", help="results/NAME.{json,md}")
+    parser.add_argument("--diagnostics", type=Path, default=None, help="write each run's diagnostics here")
+    parser.add_argument("--every", type=int, default=2000, help="env steps between diagnostics rows (2000)")
     args = parser.parse_args()
     command = "python benchmarks/stability_study.py " + " ".join(sys.argv[1:])
+    if args.diagnostics is not None:
+        manifest = json.loads((args.sweep / "sweep.json").read_text())
+        for run in manifest["runs"]:
+            folder = args.sweep / run["folder"]
+            if (folder / "logs").is_dir():
+                write_diagnostics(folder, args.diagnostics / f"{run['key']}_seed{run['seed']}.csv", args.every)
     result = study(args.sweep, args.episodes)
     text = markdown(result, command)
     write_report(RESULTS / args.name, jsonable({**result, "command": command}), text)
