@@ -8,9 +8,11 @@ import json
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
+import robust_options
 from cli_runner import run_cli
 from robust_options.algos.registry import ALGORITHMS, AlgorithmSpec
 from robust_options.cli import SHORT_ENV_NAMES, main, parse_assignment
@@ -149,6 +151,11 @@ def test_train_writes_the_run_directory(trained_runs):
     assert run["hyperparameters"]["learning_rate"] == 1e-2  # the registry's Rooms default, not overridden
     assert run["hyperparameters"]["policy_kwargs"] == {"net_arch": [32, 32]}
     assert run["version"] == run["versions"]["robust_options"]
+    # The code that trained it: the commit of the library's source tree (a git checkout here).
+    source = Path(robust_options.__file__).resolve().parent
+    head = subprocess.run(["git", "-C", str(source), "rev-parse", "HEAD"], capture_output=True, text=True)
+    if head.returncode == 0:
+        assert run["code"]["commit"] == head.stdout.strip() and isinstance(run["code"]["dirty"], bool)
     assert run["eval"]["length"] == 2 and run["eval"]["adversaries"] == ["random", "mcts"]
     assert (out / "model.zip").is_file()
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [

@@ -388,6 +388,37 @@ def _check_learnable(model: Any, hyperparameters: dict[str, Any]) -> None:
             raise RunConfigError(f"--set: learning_rate must be positive and finite, got {value}")
 
 
+def code_version() -> dict[str, Any]:
+    """The git commit of the library's source tree and whether it differs from it (``None``: not a git checkout).
+
+    An installed wheel has no repository beside it; an editable install of a clone does, and a run
+    then records exactly which code trained it.
+    """
+    import subprocess
+
+    source = Path(__file__).resolve().parent
+    try:
+        top, commit = subprocess.run(
+            ["git", "-C", str(source), "rev-parse", "--show-toplevel", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.split()
+        if Path(top).resolve() / "src" / "robust_options" != source:
+            return {"commit": None, "dirty": None}  # an install inside some other repository
+        status = subprocess.run(
+            ["git", "-C", str(source), "status", "--porcelain", "--untracked-files=no", "--", "."],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.SubprocessError, ValueError):  # no git, not a repository, odd output
+        return {"commit": None, "dirty": None}
+    return {"commit": commit or None, "dirty": bool(status.strip())}
+
+
 def _versions() -> dict[str, str]:
     import gymnasium
     import stable_baselines3
@@ -623,6 +654,7 @@ def _record(config: RunConfig, env_id: str, spec_name: str, hyperparameters: dic
         "hyperparameters": jsonable(hyperparameters),
         "version": __version__,
         "versions": _versions(),
+        "code": code_version(),
         "eval": {
             "freq": config.resolved_eval_freq,
             "episodes": config.eval_episodes,
@@ -708,7 +740,9 @@ def train_run(
                 f"steps: {config.steps} is below the {checkpoint[0]} steps the run has trained already"
             )
         run["started"] = previous.get("started", _now())
-        run["resumed"] = [*previous.get("resumed", []), {"from_steps": checkpoint[0], "at": _now(), "exact": True}]
+        run["code_at_start"] = previous.get("code_at_start", previous.get("code"))
+        resumed = {"from_steps": checkpoint[0], "at": _now(), "exact": True, "code": run["code"]}
+        run["resumed"] = [*previous.get("resumed", []), resumed]
 
     import torch
 
