@@ -643,7 +643,7 @@ class MultiTaskPolicy(BasePolicy):
 
         ``actor`` samples ``a~`` (default: the current actors).
         """
-        actions, log_prob = (actor or self.actor).action_log_prob(features, generator=generator)
+        actions, log_prob = (self.actor if actor is None else actor).action_log_prob(features, generator=generator)
         critic = self.critic_target if target else self.critic
         return critic(features, actions).min(dim=0).values - ent_coef.view(-1, 1) * log_prob
 
