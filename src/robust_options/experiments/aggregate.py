@@ -44,6 +44,16 @@ ROBUST_THRESHOLD = 0.9
 ROBUST_METRIC = "mcts_success_rate"
 
 
+def _finite_series(curve: Mapping[str, np.ndarray] | None, metric: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(steps, values)`` of ``metric`` where it is finite; ``None`` without the curve or the column."""
+    if curve is None or metric not in curve:
+        return None
+    steps = np.asarray(curve["timesteps"], dtype=float)
+    values = np.asarray(curve[metric], dtype=float)
+    finite = np.isfinite(values)
+    return steps[finite], values[finite]
+
+
 def robustness(
     curve: Mapping[str, np.ndarray] | None,
     budget: int,
@@ -56,12 +66,10 @@ def robustness(
     "late_evaluations"}`` (the first three ``None`` where the run never reached the threshold;
     ``late_mean`` ``None`` without an evaluation in the window), or ``None`` without a curve.
     """
-    if curve is None or metric not in curve:
+    series = _finite_series(curve, metric)
+    if series is None:
         return None
-    steps = np.asarray(curve["timesteps"], dtype=float)
-    values = np.asarray(curve[metric], dtype=float)
-    finite = np.isfinite(values)
-    steps, values = steps[finite], values[finite]
+    steps, values = series
     reached = np.flatnonzero(values >= threshold)
     late = values[(steps >= budget / 2) & (steps <= budget)]
     after = values[reached[0] :] if len(reached) else None
@@ -98,12 +106,10 @@ def metric_at(curve: Mapping[str, np.ndarray] | None, metric: str, budget: int |
 
     ``None`` where the run has no finite value of ``metric`` there.
     """
-    if curve is None or metric not in curve:
+    series = _finite_series(curve, metric)
+    if series is None:
         return None
-    steps = np.asarray(curve["timesteps"], dtype=float)
-    values = np.asarray(curve[metric], dtype=float)
-    finite = np.isfinite(values)
-    steps, values = steps[finite], values[finite]
+    steps, values = series
     if len(values) == 0:
         return None
     if budget is None:
