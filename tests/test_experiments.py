@@ -565,3 +565,17 @@ def test_robustness_statistics_by_hand():
     assert never["first_reaching"] is None and never["worst_after_reaching"] is None
     assert never["late_mean"] == 0.5
     assert robustness(None, budget=300) is None
+
+
+def test_the_summary_counts_the_code_that_trained_its_runs(tmp_path):
+    hand_made_sweep(tmp_path)
+    manifest = json.loads((tmp_path / "sweep.json").read_text())
+    folders = [tmp_path / run["folder"] for run in manifest["runs"]]
+    folders = [folder for folder in folders if (folder / "run.json").is_file()]
+    for folder, code in zip(folders, [{"commit": "a" * 40, "dirty": False}, {"commit": "a" * 40, "dirty": True}]):
+        record = json.loads((folder / "run.json").read_text())
+        (folder / "run.json").write_text(json.dumps({**record, "code": code}))
+    report = aggregate(tmp_path, figure=False)
+    unrecorded = len(manifest["runs"]) - 2
+    assert report["code"] == {"a" * 12: 1, "a" * 12 + "+changes": 1, "unrecorded": unrecorded}
+    assert f"`{'a' * 12}+changes` (1 runs)" in (tmp_path / "summary.md").read_text()

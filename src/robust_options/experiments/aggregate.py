@@ -203,6 +203,17 @@ def _robustness_over_seeds(seeds: Mapping[str, dict[str, Any] | None]) -> dict[s
     }
 
 
+def _run_code(folder: Path) -> str:
+    """The code that trained a run: its commit (``+changes`` where the tree differed), or ``unrecorded``."""
+    try:
+        code = json.loads((folder / "run.json").read_text()).get("code") or {}
+    except (OSError, json.JSONDecodeError):
+        return "unrecorded"
+    if not code.get("commit"):
+        return "unrecorded"
+    return code["commit"][:12] + ("+changes" if code.get("dirty") else "")
+
+
 def _run_state(folder: Path) -> str:
     path = folder / "run.json"
     if not path.is_file():
@@ -247,6 +258,12 @@ def _markdown(report: Mapping[str, Any]) -> str:
         "mean ± std over seeds (ddof 0), n = seeds with that value; values at a budget are each run's "
         "learning curve interpolated there, `end` is each run's last evaluation."
     )
+    if report.get("code"):
+        described = ", ".join(
+            f"`{code}` ({count} runs)" if code != "unrecorded" else f"unrecorded ({count} runs)"
+            for code, count in report["code"].items()
+        )
+        lines += ["", f"Code (the commit that trained each run, from its `run.json`): {described}."]
     lines.append("")
     lines.append("| method | runs | finished | mean steps at end |")
     lines.append("|---|---|---|---|")
@@ -335,6 +352,7 @@ def aggregate(out: str | Path, *, budgets: Sequence[int] | None = None, figure: 
     budgets = list(manifest.get("budgets") or []) if budgets is None else list(budgets)
     methods: dict[str, dict[str, Any]] = {}
     curves: dict[str, dict[int, Any]] = {}
+    codes: dict[str, int] = {}  # the code that trained the runs -> how many
     for run in manifest["runs"]:
         folder = out / run["folder"]
         method = methods.setdefault(
@@ -348,6 +366,8 @@ def aggregate(out: str | Path, *, budgets: Sequence[int] | None = None, figure: 
             },
         )
         method["runs"][str(run["seed"])] = _run_state(folder)
+        code = _run_code(folder)
+        codes[code] = codes.get(code, 0) + 1
         curves.setdefault(run["key"], {})[int(run["seed"])] = read_curve(folder / "eval.csv")
     statistics = summarise(curves, budgets)
     for key, method in methods.items():
@@ -373,6 +393,7 @@ def aggregate(out: str | Path, *, budgets: Sequence[int] | None = None, figure: 
         "metrics": list(METRICS),
         "std": "population standard deviation over seeds (ddof=0)",
         "methods": methods,
+        "code": dict(sorted(codes.items())),
     }
     if figure:
         finished = {
