@@ -203,25 +203,25 @@ def _robustness_over_seeds(seeds: Mapping[str, dict[str, Any] | None]) -> dict[s
     }
 
 
-def _run_code(folder: Path) -> str:
-    """The code that trained a run: its commit (``+changes`` where the tree differed), or ``unrecorded``."""
-    try:
-        code = json.loads((folder / "run.json").read_text()).get("code") or {}
-    except (OSError, json.JSONDecodeError):
-        return "unrecorded"
-    if not code.get("commit"):
-        return "unrecorded"
-    return code["commit"][:12] + ("+changes" if code.get("dirty") else "")
+def _run_state_and_code(folder: Path) -> tuple[str, str]:
+    """A run's status from its ``run.json`` (``absent``, ``unreadable``) and the code that trained it.
 
-
-def _run_state(folder: Path) -> str:
+    The code is the commit (``+changes`` where the tree differed), or ``unrecorded``.
+    """
     path = folder / "run.json"
     if not path.is_file():
-        return "absent"
+        return "absent", "unrecorded"
     try:
-        return str(json.loads(path.read_text()).get("status", "running"))
+        record = json.loads(path.read_text())
     except json.JSONDecodeError:
-        return "unreadable"
+        return "unreadable", "unrecorded"
+    code = record.get("code") or {}
+    commit = "unrecorded" if not code.get("commit") else code["commit"][:12] + ("+changes" if code.get("dirty") else "")
+    return str(record.get("status", "running")), commit
+
+
+def _two(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}"
 
 
 def _format(stats: Mapping[str, Any], digits: int = 2) -> str:
@@ -298,18 +298,15 @@ def _markdown(report: Mapping[str, Any]) -> str:
                 lines.append(f"| {method['label']} | {seed} | - | - | - | - |")
                 continue
             first = "never" if value["first_reaching"] is None else _steps(value["first_reaching"])
-            worst = "-" if value["worst_after_reaching"] is None else f"{value['worst_after_reaching']:.2f}"
-            share = "-" if value["share_after_reaching"] is None else f"{value['share_after_reaching']:.2f}"
-            late = "-" if value["late_mean"] is None else f"{value['late_mean']:.2f}"
-            lines.append(f"| {method['label']} | {seed} | {first} | {worst} | {share} | {late} |")
+            cells = [_two(value[key]) for key in ("worst_after_reaching", "share_after_reaching", "late_mean")]
+            lines.append(f"| {method['label']} | {seed} | {first} | " + " | ".join(cells) + " |")
     lines += ["", "| method | late mean over seeds | seeds reaching | worst after reaching, any seed |"]
     lines.append("|---|---|---|---|")
     for method in report["methods"].values():
         summary = method["robustness"]
-        worst = summary["worst_after_reaching"]
         lines.append(
             f"| {method['label']} | {_format(summary['late_mean'])} | {summary['seeds_reaching']} of "
-            f"{summary['seeds_evaluated']} | {'-' if worst is None else f'{worst:.2f}'} |"
+            f"{summary['seeds_evaluated']} | {_two(summary['worst_after_reaching'])} |"
         )
     missing = [
         f"- {method['label']}: seeds {stats['missing_seeds']} have no value at the end"
@@ -365,8 +362,8 @@ def aggregate(out: str | Path, *, budgets: Sequence[int] | None = None, figure: 
                 "runs": {},
             },
         )
-        method["runs"][str(run["seed"])] = _run_state(folder)
-        code = _run_code(folder)
+        state, code = _run_state_and_code(folder)
+        method["runs"][str(run["seed"])] = state
         codes[code] = codes.get(code, 0) + 1
         curves.setdefault(run["key"], {})[int(run["seed"])] = read_curve(folder / "eval.csv")
     statistics = summarise(curves, budgets)
