@@ -451,9 +451,13 @@ def _load_model(spec: Any, model_path: Path) -> Any:
 
 def _best_model(args: argparse.Namespace) -> None:
     """``--best``: the run's ``best_model.zip`` as ``--model``, and a seed its selection did not use."""
-    record_path = args.run_dir / "best_model.json"
+    from robust_options.eval.callbacks import BEST_MODEL, BEST_MODEL_RECORD
+
+    record_path = args.run_dir / BEST_MODEL_RECORD
     if not record_path.is_file():
-        raise UsageError(f"--best: {args.run_dir} has no best_model.json (the run kept no best model: no evaluation?)")
+        raise UsageError(
+            f"--best: {args.run_dir} has no {BEST_MODEL_RECORD} (the run kept no best model: no evaluation?)"
+        )
     record = json.loads(record_path.read_text())
     selection_seed = int(record["selection_seed"])
     if args.seed is None:
@@ -463,7 +467,7 @@ def _best_model(args: argparse.Namespace) -> None:
             f"--seed: {args.seed} is the seed that selected the best model; certify it on another "
             f"(default {selection_seed + 1})"
         )
-    args.model = args.run_dir / "best_model.zip"
+    args.model = args.run_dir / BEST_MODEL
     print(
         f"best model: the one at {record['timesteps']} steps ({record['score']:.3f} success against "
         f"{record['adversary']} at evaluation seed {selection_seed}); certified here on seed {args.seed}"

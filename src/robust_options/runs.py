@@ -699,7 +699,7 @@ def train_run(
     from stable_baselines3.common.callbacks import CallbackList
 
     from robust_options.algos.registry import get_algorithm
-    from robust_options.eval.callbacks import RobustEvalCallback
+    from robust_options.eval.callbacks import BEST_MODEL, RobustEvalCallback
     from robust_options.eval.rollouts import jsonable
 
     say = log or (lambda _: None)
@@ -880,7 +880,7 @@ def train_run(
     if best is not None:
         assert eval_callback is not None
         say(
-            f"kept {out / 'best_model.zip'}: the model at {best['timesteps']} steps, whose worst case "
+            f"kept {out / BEST_MODEL}: the model at {best['timesteps']} steps, whose worst case "
             f"({best['score']:.3f} success against {best['adversary']}) is the best of the run's "
             f"{len(eval_callback.rows)} evaluations (evaluation seed {best['selection_seed']}); certify it on "
             f"other seeds with: robust-options evaluate {out} --best"
