@@ -210,6 +210,37 @@ def test_target_actor_is_polyak_averaged_and_values_jumps():
     assert np.allclose(values, expected.numpy())
 
 
+def test_deterministic_actions_can_come_from_the_averaged_actor(tmp_path):
+    with pytest.raises(ValueError, match="deterministic_target_actor"):
+        small_rosac(policy_kwargs=dict(net_arch=[16, 16], deterministic_target_actor=True))
+    model = small_rosac(
+        learning_starts=50, policy_kwargs=dict(net_arch=[16, 16], target_actor=True, deterministic_target_actor=True)
+    )
+    model.learn(120)
+    policy = model.policy
+    rng = np.random.default_rng(0)
+    batch = {"observation": rng.uniform(-0.5, 0.5, (6, 2)).astype(np.float32), "subtask": np.arange(6) % K}
+    obs = {key: th.as_tensor(value) for key, value in batch.items()}
+    with th.no_grad():
+        averaged = policy.actor_target._predict(obs, deterministic=True).numpy()
+        online = policy.actor._predict(obs, deterministic=True).numpy()
+    assert not np.allclose(averaged, online)  # 70 updates apart: the two actors differ
+    for observation in (batch, {key: value[0] for key, value in batch.items()}):  # fast and SB3 paths
+        actions, _ = model.predict(observation, deterministic=True)
+        assert np.allclose(actions.reshape(-1, 2), averaged[: len(actions.reshape(-1, 2))], atol=1e-6)
+    # Sampled actions, exploration's, stay with the online actor: the same draws as the online actor's.
+    th.manual_seed(3)
+    sampled, _ = model.predict(batch, deterministic=False)
+    th.manual_seed(3)
+    with th.no_grad():
+        expected = policy.actor._predict(obs, deterministic=False).numpy()
+    assert np.allclose(sampled, expected, atol=1e-6)
+    model.save(tmp_path / "model.zip")
+    loaded = ROSAC.load(tmp_path / "model.zip")
+    assert loaded.policy.deterministic_target_actor
+    assert np.allclose(loaded.predict(batch, deterministic=True)[0], averaged, atol=1e-6)
+
+
 def test_stabilisers_survive_save_and_load(tmp_path):
     model = small_rosac(
         target_clip=True,

@@ -433,6 +433,11 @@ class MultiTaskPolicy(BasePolicy):
         target_actor: keep a Polyak-averaged copy of the actors (``actor_target``, averaged with
             the critics' ``tau``), which then gives the values after a jump in the critic target
             and the exploration adversary's values (:attr:`value_actor`), as in the authors' code.
+        deterministic_target_actor: deterministic actions (``predict(..., deterministic=True)``:
+            evaluation, deployment) come from ``actor_target`` (needs ``target_actor``); sampled
+            ones, and so exploration, stay with the online actors. At Rooms' learning rate the
+            online actor's mean action swings between completing and stalling within a thousand
+            updates; its Polyak average does not (docs/rosac.md, "Stability").
     """
 
     actor: MultiTaskActor
@@ -454,6 +459,7 @@ class MultiTaskPolicy(BasePolicy):
         critic_layer_norm: bool = False,
         critic_weight_decay: float = 0.0,
         target_actor: bool = False,
+        deterministic_target_actor: bool = False,
     ) -> None:
         check_multitask_spaces(observation_space, action_space)
         if use_sde:
@@ -461,6 +467,9 @@ class MultiTaskPolicy(BasePolicy):
         self.critic_layer_norm = boolean(critic_layer_norm, "critic_layer_norm")
         self.critic_weight_decay = non_negative(critic_weight_decay, "critic_weight_decay")
         self.target_actor = boolean(target_actor, "target_actor")
+        self.deterministic_target_actor = boolean(deterministic_target_actor, "deterministic_target_actor")
+        if self.deterministic_target_actor and not self.target_actor:
+            raise ValueError("deterministic_target_actor: acting with the averaged actor needs target_actor=True")
         super().__init__(
             observation_space,
             action_space,
@@ -532,6 +541,7 @@ class MultiTaskPolicy(BasePolicy):
             critic_layer_norm=self.critic_layer_norm,
             critic_weight_decay=self.critic_weight_decay,
             target_actor=self.target_actor,
+            deterministic_target_actor=self.deterministic_target_actor,
         )
         return data
 
@@ -539,6 +549,12 @@ class MultiTaskPolicy(BasePolicy):
     def value_actor(self) -> MultiTaskActor:
         """The actors whose samples value a post-jump state: ``actor_target`` if kept, else ``actor``."""
         return self.actor if self.actor_target is None else self.actor_target
+
+    def acting_actor(self, deterministic: bool) -> MultiTaskActor:
+        """The actors that act: ``actor_target`` for deterministic actions where ``deterministic_target_actor``."""
+        if deterministic and self.actor_target is not None and self.deterministic_target_actor:
+            return self.actor_target
+        return self.actor
 
     def target_pairs(self) -> tuple[list[th.Tensor], list[th.Tensor]]:
         """``(online, averaged)`` tensors of every Polyak-averaged copy: critics, and actors if kept."""
@@ -669,7 +685,7 @@ class MultiTaskPolicy(BasePolicy):
         return self.actor.route(observation)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        return self.actor._predict(observation, deterministic=deterministic)
+        return self.acting_actor(deterministic)._predict(observation, deterministic=deterministic)
 
     def predict(
         self,
@@ -693,7 +709,7 @@ class MultiTaskPolicy(BasePolicy):
         self.set_training_mode(False)
         with th.no_grad():
             stacked = self.actor.stack(self.actor.features(th.as_tensor(inner, device=self.device)))
-            actions = self.actor(stacked, deterministic=deterministic).cpu().numpy()
+            actions = self.acting_actor(deterministic)(stacked, deterministic=deterministic).cpu().numpy()
         return self.unscale_action(actions[subtask, np.arange(len(subtask))]), state
 
     def _vectorized_batch(self, observation: Any) -> tuple[np.ndarray, np.ndarray] | None:

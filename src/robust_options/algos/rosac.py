@@ -264,7 +264,8 @@ class ROSAC(OffPolicyAlgorithm):
         policy_kwargs: ``net_arch`` defaults to the paper's hidden sizes for the env. The critics'
             stabilisers are :class:`MultiTaskPolicy` options: ``critic_layer_norm``,
             ``critic_weight_decay`` (AdamW) and ``target_actor`` (a Polyak-averaged actor for the
-            values after a jump and the exploration adversary, as the authors' code).
+            values after a jump and the exploration adversary, as the authors' code), with
+            ``deterministic_target_actor`` (that actor gives the deterministic actions).
 
     Training statistics, per subtask (``train/<key>/<subtask>``) and averaged (``train/<key>``):
     ``critic_loss``, ``actor_loss``, ``ent_coef`` (and ``ent_coef_loss``), ``q_abs_max`` and
