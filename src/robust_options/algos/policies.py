@@ -436,8 +436,9 @@ class MultiTaskPolicy(BasePolicy):
         deterministic_target_actor: deterministic actions (``predict(..., deterministic=True)``:
             evaluation, deployment) come from ``actor_target`` (needs ``target_actor``); sampled
             ones, and so exploration, stay with the online actors. At Rooms' learning rate the
-            online actor's mean action swings between completing and stalling within a thousand
-            updates; its Polyak average does not (docs/rosac.md, "Stability").
+            online actor's deterministic policy can turn from completing to failing and back
+            within a thousand updates; its Polyak average does so less often (docs/rosac.md,
+            "Stability").
     """
 
     actor: MultiTaskActor
