@@ -69,11 +69,12 @@ class Probe(BaseCallback):
         if self.num_timesteps % self.every or self.num_timesteps < self.start:
             return True
         row: dict[str, Any] = {"steps": self.num_timesteps}
-        for name in actor_names(self.taus):
-            policy = copy.deepcopy(self.model.policy)
+        policy = copy.deepcopy(self.model.policy)  # scored in turn: online, its own average, the slower ones
+        slow = [None, None, *self.slow.values()]
+        for name, weights in zip(actor_names(self.taus), slow):
             policy.deterministic_target_actor = name != "online"
-            if name.startswith("averaged "):
-                policy.actor_target.load_state_dict(self.slow[float(name.split()[1])])
+            if weights is not None:
+                policy.actor_target.load_state_dict(weights)
             result = evaluate(
                 policy,
                 "RobustRooms-v0",
@@ -111,8 +112,7 @@ def summarise(rows: list[dict[str, Any]], actor: str) -> dict[str, Any]:
 
 
 def run_seed(seed: int, args: argparse.Namespace) -> dict[str, Any]:
-    """One training run with both actors probed."""
-    th.manual_seed(seed)
+    """One training run with both actors probed (``seed`` seeds torch too, through SB3)."""
     model = ROSAC(
         "MultiTaskPolicy",
         gym.make("RobustRooms-v0"),
