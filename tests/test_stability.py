@@ -241,6 +241,44 @@ def test_deterministic_actions_can_come_from_the_averaged_actor(tmp_path):
     assert np.allclose(loaded.predict(batch, deterministic=True)[0], averaged, atol=1e-6)
 
 
+def test_a_slower_actor_average_can_act_without_changing_training(tmp_path):
+    with pytest.raises(ValueError, match="acting_actor_tau"):
+        small_rosac(policy_kwargs=dict(net_arch=[16, 16], acting_actor_tau=0.0))
+    with pytest.raises(ValueError, match="acting_actor_tau"):
+        small_rosac(
+            policy_kwargs=dict(
+                net_arch=[16, 16], target_actor=True, deterministic_target_actor=True, acting_actor_tau=0.001
+            )
+        )
+    kwargs = dict(learning_starts=50, policy_kwargs=dict(net_arch=[16, 16], target_actor=True))
+    plain = small_rosac(**kwargs)
+    plain.learn(150)
+    slow = small_rosac(**{**kwargs, "policy_kwargs": {**kwargs["policy_kwargs"], "acting_actor_tau": 0.01}})
+    slow.learn(150)
+    # The extra average is a copy that only acts deterministically: training is draw for draw the same.
+    for key, value in plain.policy.state_dict().items():
+        assert th.equal(value, slow.policy.state_dict()[key]), key
+    policy = slow.policy
+    assert policy.actor_acting is not None
+    rng = np.random.default_rng(0)
+    batch = {"observation": rng.uniform(-0.5, 0.5, (6, 2)).astype(np.float32), "subtask": np.arange(6) % K}
+    obs = {key: th.as_tensor(value) for key, value in batch.items()}
+    with th.no_grad():
+        acting = policy.actor_acting._predict(obs, deterministic=True).numpy()
+        averaged = policy.actor_target._predict(obs, deterministic=True).numpy()
+    assert not np.allclose(acting, averaged)  # tau 0.01 against 0.005 over 100 updates: apart
+    assert np.allclose(slow.predict(batch, deterministic=True)[0], acting, atol=1e-6)
+    # With rate 1 the average is the online actor after every update.
+    fast = small_rosac(learning_starts=50, policy_kwargs=dict(net_arch=[16, 16], acting_actor_tau=1.0))
+    fast.learn(120)
+    for online, average in zip(fast.policy.actor.parameters(), fast.policy.actor_acting.parameters()):
+        assert th.equal(online, average)
+    slow.save(tmp_path / "model.zip")
+    loaded = ROSAC.load(tmp_path / "model.zip")
+    assert loaded.policy.acting_actor_tau == 0.01
+    assert np.allclose(loaded.predict(batch, deterministic=True)[0], acting, atol=1e-6)
+
+
 def test_stabilisers_survive_save_and_load(tmp_path):
     model = small_rosac(
         target_clip=True,

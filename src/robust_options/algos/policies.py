@@ -26,6 +26,7 @@ Throughput (measured in ``benchmarks/bench_throughput.py``; docs/rosac.md has th
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 from collections.abc import Callable
@@ -41,7 +42,7 @@ from torch import nn
 from torch.autograd.graph import increment_version
 from torch.optim import optimizer as torch_optimizer
 
-from robust_options._validation import boolean, layer_sizes, non_negative, positive_int
+from robust_options._validation import boolean, layer_sizes, non_negative, positive_int, probability
 
 __all__ = [
     "PRECISIONS",
@@ -439,12 +440,20 @@ class MultiTaskPolicy(BasePolicy):
             online actor's deterministic policy can turn from completing to failing and back
             within a thousand updates; its Polyak average does so less often (docs/rosac.md,
             "Stability").
+        acting_actor_tau: keep a further Polyak average of the actors (``actor_acting``), with
+            this rate per target update instead of ``tau``, to give the deterministic actions
+            (``None``: none). It averages over about ``1 / acting_actor_tau`` updates without
+            slowing the averaged actor that values jumps (``target_actor``); training is
+            unchanged, since it is a copy of the actors (no draw from torch's generator) that
+            only acts deterministically. Refused with ``deterministic_target_actor``: one actor
+            gives the deterministic actions.
     """
 
     actor: MultiTaskActor
     critic: MultiTaskCritic
     critic_target: MultiTaskCritic
     actor_target: MultiTaskActor | None
+    actor_acting: MultiTaskActor | None
 
     def __init__(
         self,
@@ -461,6 +470,7 @@ class MultiTaskPolicy(BasePolicy):
         critic_weight_decay: float = 0.0,
         target_actor: bool = False,
         deterministic_target_actor: bool = False,
+        acting_actor_tau: float | None = None,
     ) -> None:
         check_multitask_spaces(observation_space, action_space)
         if use_sde:
@@ -471,6 +481,14 @@ class MultiTaskPolicy(BasePolicy):
         self.deterministic_target_actor = boolean(deterministic_target_actor, "deterministic_target_actor")
         if self.deterministic_target_actor and not self.target_actor:
             raise ValueError("deterministic_target_actor: acting with the averaged actor needs target_actor=True")
+        self.acting_actor_tau = (
+            None if acting_actor_tau is None else probability(acting_actor_tau, "acting_actor_tau", open_low=True)
+        )
+        if self.acting_actor_tau is not None and self.deterministic_target_actor:
+            raise ValueError(
+                "acting_actor_tau: the deterministic actions come from one actor; "
+                "set acting_actor_tau or deterministic_target_actor, not both"
+            )
         super().__init__(
             observation_space,
             action_space,
@@ -513,6 +531,13 @@ class MultiTaskPolicy(BasePolicy):
             self.actor_target.load_state_dict(self.actor.state_dict())
             self.actor_target.requires_grad_(False)
             self.actor_target.set_training_mode(False)
+        self.actor_acting = None
+        if self.acting_actor_tau is not None:
+            # A copy, not a new build: building would draw initial weights from torch's
+            # generator and so change every later draw of the training.
+            self.actor_acting = copy.deepcopy(self.actor)
+            self.actor_acting.requires_grad_(False)
+            self.actor_acting.set_training_mode(False)
         if optimizer_class is th.optim.Adam and not {"fused", "foreach"} & set(self.optimizer_kwargs):
             # One fused kernel per step instead of a loop over the (few, large) stacked tensors.
             self.optimizer_kwargs = {**self.optimizer_kwargs, "fused": True}
@@ -543,6 +568,7 @@ class MultiTaskPolicy(BasePolicy):
             critic_weight_decay=self.critic_weight_decay,
             target_actor=self.target_actor,
             deterministic_target_actor=self.deterministic_target_actor,
+            acting_actor_tau=self.acting_actor_tau,
         )
         return data
 
@@ -552,10 +578,19 @@ class MultiTaskPolicy(BasePolicy):
         return self.actor if self.actor_target is None else self.actor_target
 
     def acting_actor(self, deterministic: bool) -> MultiTaskActor:
-        """The actors that act: ``actor_target`` for deterministic actions where ``deterministic_target_actor``."""
+        """The actors that act: for deterministic actions ``actor_acting`` where kept, ``actor_target``
+        where ``deterministic_target_actor``; the online ``actor`` otherwise."""
+        if deterministic and self.actor_acting is not None:
+            return self.actor_acting
         if deterministic and self.actor_target is not None and self.deterministic_target_actor:
             return self.actor_target
         return self.actor
+
+    def acting_pairs(self) -> tuple[list[th.Tensor], list[th.Tensor]] | None:
+        """``(online, averaged)`` tensors of ``actor_acting`` (averaged with ``acting_actor_tau``), if kept."""
+        if self.actor_acting is None:
+            return None
+        return list(self.actor.parameters()), list(self.actor_acting.parameters())
 
     def target_pairs(self) -> tuple[list[th.Tensor], list[th.Tensor]]:
         """``(online, averaged)`` tensors of every Polyak-averaged copy: critics, and actors if kept."""

@@ -265,7 +265,8 @@ class ROSAC(OffPolicyAlgorithm):
             stabilisers are :class:`MultiTaskPolicy` options: ``critic_layer_norm``,
             ``critic_weight_decay`` (AdamW) and ``target_actor`` (a Polyak-averaged actor for the
             values after a jump and the exploration adversary, as the authors' code), with
-            ``deterministic_target_actor`` (that actor gives the deterministic actions).
+            ``deterministic_target_actor`` (that actor gives the deterministic actions) or
+            ``acting_actor_tau`` (a slower average of the actor gives them).
 
     Training statistics, per subtask (``train/<key>/<subtask>``) and averaged (``train/<key>``):
     ``critic_loss``, ``actor_loss``, ``ent_coef`` (and ``ent_coef_loss``), ``q_abs_max`` and
@@ -565,6 +566,7 @@ class ROSAC(OffPolicyAlgorithm):
         critic_params = list(self.critic.parameters())
         actor_params = list(self.actor.parameters())
         online_params, target_params = self.policy.target_pairs()
+        acting_pairs = self.policy.acting_pairs()
         target_entropy = cast(float, self.target_entropy)  # _setup_model resolved "auto" to a float
         ready = None
         if self.update_schedule == "per_subtask":
@@ -629,6 +631,8 @@ class ROSAC(OffPolicyAlgorithm):
 
             if gradient_step % self.target_update_interval == 0:
                 self._update_target(online_params, target_params)
+                if acting_pairs is not None:
+                    self._update_target(*acting_pairs, cast(float, self.policy.acting_actor_tau))
 
         self._n_updates += gradient_steps
         if gradient_steps:
@@ -649,8 +653,11 @@ class ROSAC(OffPolicyAlgorithm):
                 grad.mul_(scale.view(-1, *([1] * (grad.dim() - 1))))
         return norms
 
-    def _update_target(self, params: Sequence[th.Tensor], target_params: Sequence[th.Tensor]) -> None:
-        """Polyak averaging ``target <- (1 - tau) target + tau params``, one fused lerp over all tensors.
+    def _update_target(
+        self, params: Sequence[th.Tensor], target_params: Sequence[th.Tensor], tau: float | None = None
+    ) -> None:
+        """Polyak averaging ``target <- (1 - tau) target + tau params`` (``tau``: ``self.tau`` unless
+        given), one fused lerp over all tensors.
 
         SB3's ``polyak_update`` takes two operations per tensor, through ``.data``: on Rooms' small
         networks that overhead counts, and writing through ``.data`` leaves the version counters
@@ -658,7 +665,7 @@ class ROSAC(OffPolicyAlgorithm):
         themselves, the counters move.
         """
         with th.no_grad():
-            th._foreach_lerp_(list(target_params), list(params), self.tau)
+            th._foreach_lerp_(list(target_params), list(params), self.tau if tau is None else tau)
 
     def _log_train_stats(self, stats: dict[str, list[th.Tensor]]) -> None:
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
