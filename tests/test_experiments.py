@@ -101,6 +101,10 @@ def test_shipped_specs_load_and_list_the_papers_methods():
         (TINY.replace("episodes = 2", 'episodes = "many"'), 'episodes = "many"', ["evaluation.episodes must be int"]),
         (TINY.replace("length = 2", 'length = 2\nadversaries = ["mcts", "oracle"]'), "oracle", ["'oracle'"]),
         (TINY.replace("[methods.naive]", "[methods.Naive-2]"), "[methods.Naive-2]", ["method name"]),
+        # A name is a folder name (runs/reproduce-<name>): it must not lead out of the working directory.
+        (TINY.replace('name = "tiny"', 'name = "../../../x"'), 'name = "../../../x"', ["experiment.name"]),
+        (TINY.replace('name = "tiny"', 'name = "/tmp/x"'), 'name = "/tmp/x"', ["experiment.name"]),
+        (TINY.replace('name = "tiny"', 'name = ".."'), 'name = ".."', ["experiment.name"]),
     ],
 )
 def test_spec_errors_name_the_line(tmp_path, text, fragment, words):
@@ -237,6 +241,28 @@ def test_a_finished_run_of_another_plan_is_refused(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match=r"differs from this sweep's: steps 200 \(the plan: 2000\)"):
         reproduce(spec_path, tmp_path / "sweep", methods=["rosac"], scale=10, echo=None)
     assert not (tmp_path / "sweep" / "sweep.json").exists()  # the refused call wrote nothing
+
+
+def test_a_folder_of_the_user_s_is_no_sweep_folder(tmp_path, monkeypatch):
+    _fake_run_layer(monkeypatch)
+    spec_path = write_spec(tmp_path, TINY)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    files = {"figure.png": b"my picture", "summary.md": b"my notes", "notes.txt": b"keep"}
+    for name, content in files.items():
+        (mine / name).write_bytes(content)
+    with pytest.raises(ValueError, match=r"out: .*no sweep\.json, so it is not a sweep's folder"):
+        reproduce(spec_path, mine, methods=["rosac"], echo=None)
+    assert {path.name: path.read_bytes() for path in mine.iterdir()} == files
+    done = subprocess.run(
+        [sys.executable, "-m", "robust_options.cli", "reproduce", str(spec_path), "--out", str(mine)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")},
+    )
+    assert done.returncode == 2 and "not a sweep's folder" in done.stderr and "Traceback" not in done.stderr
+    assert {path.name: path.read_bytes() for path in mine.iterdir()} == files
 
 
 def test_the_manifest_lists_a_sweep_s_runs_when_it_ends_whatever_another_sweep_wrote(tmp_path, monkeypatch):

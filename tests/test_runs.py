@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import fcntl
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -198,7 +201,9 @@ def fake_run(folder: Path, status: str = "running") -> None:
 
 
 def snapshot(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+    """Every file's bytes, the lock file aside (a refused request may leave an empty ``.lock``)."""
+    files = (p for p in folder.rglob("*") if p.is_file() and p.name != ".lock")
+    return {str(p.relative_to(folder)): p.read_bytes() for p in files}
 
 
 def test_a_folder_holding_an_interrupted_run_is_refused_unchanged_through_the_cli(tmp_path):
@@ -233,6 +238,125 @@ def test_folders_that_are_not_run_folders_are_refused(tmp_path):
     a_file.write_text("x")
     with pytest.raises(RunFolderError, match=r"out: .* is not a directory"):
         train_run(config(a_file), log=None)
+
+
+# ---------------------------------------------------------------------------------- issue 33: races and starts
+@contextlib.contextmanager
+def locked_by_another(folder: Path):
+    """Hold ``folder/.lock`` as another training process would (flock binds an open file, not a process)."""
+    with open(folder / ".lock", "a") as handle:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+
+
+def test_a_folder_another_process_holds_is_refused_before_anything_is_read_or_cleared(tmp_path):
+    folder = tmp_path / "run"
+    train_run(config(folder, steps=100), log=None)
+    before = snapshot(folder)
+    # A finished run folder whose lock another process has just taken (it is in its start-up,
+    # before it writes run.json): --overwrite must not clear the folder under it.
+    with locked_by_another(folder):
+        with pytest.raises(RunFolderError, match="another process is training"):
+            train_run(config(folder, steps=100, seed=7), overwrite=True, log=None)
+        assert (folder / ".lock").is_file()
+    assert snapshot(folder) == before
+
+
+def test_two_overwrites_at_once_never_mix_two_runs_in_one_folder(tmp_path):
+    folder = tmp_path / "run"
+    train_run(config(folder, steps=100), log=None)
+
+    def argv(seed: int) -> list[str]:
+        return [
+            *CLI, "train", "rooms", "--algo", "sac", "--steps", "300", "--seed", str(seed), *TINY_ARGS,
+            "--eval-freq", "50", "--eval-episodes", "2", "--eval-length", "2", "--eval-adversaries", "random",
+            "--checkpoint-freq", "0", "--no-progress", "--threads", "1", "--out", str(folder), "--overwrite",
+        ]  # fmt: skip
+
+    processes = {seed: subprocess.Popen(argv(seed), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                        env=cli_env()) for seed in (0, 7)}  # fmt: skip
+    outcomes = {seed: (process.wait(timeout=300), process.communicate()[1]) for seed, process in processes.items()}
+    for code, stderr in outcomes.values():
+        assert code == 0 or (code == 2 and "another process is training" in stderr), stderr
+    winners = [seed for seed, (code, _) in outcomes.items() if code == 0]
+    assert winners  # one trained, or both did, one after the other
+    run = json.loads((folder / "run.json").read_text())
+    assert run["status"] == "finished" and run["seed"] in winners
+    # One run's rows, in order: no row of the other seed, none twice.
+    assert [int(row["timesteps"]) for row in eval_rows(folder)] == list(range(50, 301, 50))
+    assert len(list((folder / "logs").glob("progress*.csv"))) == 1
+
+
+def test_every_state_a_killed_start_leaves_is_trained_into_again(tmp_path):
+    # Killed before its first run.json: nothing but the lock file and a half-written file.
+    folder = tmp_path / "early"
+    folder.mkdir()
+    (folder / ".lock").touch()
+    (folder / ".run.json.k1ll3d_x.tmp").write_text('{"stat')
+    train_run(config(folder, steps=100), log=None)  # neither --overwrite nor --resume needed
+    assert run_status(folder) == "finished" and not list(folder.glob("*.tmp"))
+
+    # SIGKILL as soon as run.json exists (the folder's first file after the lock).
+    folder = tmp_path / "killed"
+    argv = [*CLI, "train", "rooms", "--algo", "sac", "--steps", "300", *TINY_ARGS, "--eval-freq", "0",
+            "--checkpoint-freq", "0", "--no-progress", "--threads", "1", "--out", str(folder)]  # fmt: skip
+    process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=cli_env())
+    deadline = time.monotonic() + 120
+    while not (folder / "run.json").exists():
+        assert process.poll() is None and time.monotonic() < deadline
+        time.sleep(0.005)
+    process.kill()
+    process.wait(timeout=60)
+    assert run_status(folder) == "interrupted"
+    done = subprocess.run([*argv, "--resume"], capture_output=True, text=True, env=cli_env(), timeout=120)
+    assert done.returncode == 2 and "no complete checkpoint" in done.stderr and "--overwrite" in done.stderr
+    done = subprocess.run([*argv, "--overwrite"], capture_output=True, text=True, env=cli_env(), timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert run_status(folder) == "finished"
+
+
+def test_an_overwrite_interrupted_while_clearing_leaves_a_run_folder(tmp_path, monkeypatch):
+    folder = tmp_path / "run"
+    train_run(config(folder, steps=100), log=None)
+    real_rmtree = shutil.rmtree
+
+    def failing_rmtree(path, *args, **kwargs):
+        raise OSError(f"disk gone while removing {path}")
+
+    monkeypatch.setattr(shutil, "rmtree", failing_rmtree)
+    with pytest.raises(OSError, match="disk gone"):
+        train_run(config(folder, steps=100, seed=7), overwrite=True, log=None)
+    monkeypatch.setattr(shutil, "rmtree", real_rmtree)
+    # run.json goes last, so the half-cleared folder is still a run folder that --overwrite takes.
+    assert run_status(folder) == "finished"
+    run = train_run(config(folder, steps=100, seed=7), overwrite=True, log=None)
+    assert run["seed"] == 7 and run["status"] == "finished"
+
+
+def test_a_resume_removes_the_temporary_files_of_killed_writes(tmp_path):
+    folder = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        train_run(config(folder, steps=200), callbacks=[InterruptAt(157)], log=None)
+    stale = [folder / ".run.json.abcd_123.tmp", folder / "checkpoints" / ".model_200_steps.zip.x1y2z3w4.tmp"]
+    for path in stale:
+        path.write_bytes(b"half")
+    train_run(config(folder, steps=200), resume=True, log=None)
+    assert not any(path.exists() for path in stale)
+
+
+def test_a_refused_request_leaves_no_folder_and_no_lock_behind(tmp_path):
+    with pytest.raises(RunFolderError, match="holds no run to resume"):
+        train_run(config(tmp_path / "new" / "deeper" / "run"), resume=True, log=None)
+    assert not (tmp_path / "new").exists()
+    stranger = tmp_path / "mine"
+    stranger.mkdir()
+    (stranger / "notes.txt").write_text("keep me")
+    with pytest.raises(RunFolderError, match="not a run folder"):
+        train_run(config(stranger), overwrite=True, log=None)
+    assert sorted(p.name for p in stranger.iterdir()) == ["notes.txt"]
 
 
 # ---------------------------------------------------------------------------------- item 5: atomic writes

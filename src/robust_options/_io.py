@@ -11,12 +11,13 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["atomic_write", "save_model_atomic", "write_json_atomic"]
+__all__ = ["atomic_write", "is_temporary", "remove_temporaries", "save_model_atomic", "write_json_atomic"]
 
 
 def _umask() -> int:
@@ -24,6 +25,9 @@ def _umask() -> int:
     os.umask(mask)
     return mask
 
+
+# The names atomic_write's temporary files get: ".<target>.<mkstemp's 8 characters>.tmp".
+_TEMPORARY = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp$")
 
 # mkstemp creates files readable by their owner only; a written file gets the usual permissions.
 _FILE_MODE = 0o666 & ~_umask()
@@ -80,3 +84,22 @@ def save_model_atomic(model: Any, path: str | os.PathLike[str]) -> None:
     """``model.save`` (an SB3 zip) to ``path``, atomically: SB3 writes into the open temporary file."""
     with atomic_write(path, "wb") as handle:
         model.save(handle)
+
+
+def is_temporary(name: str) -> bool:
+    """Whether ``name`` is that of one of :func:`atomic_write`'s temporary files."""
+    return bool(_TEMPORARY.match(name))
+
+
+def remove_temporaries(folder: str | os.PathLike[str]) -> list[Path]:
+    """Remove the temporary files that writes killed half way left in ``folder``; return them.
+
+    Only safe while no other process writes into ``folder`` (a run folder: with its lock held).
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    removed = [path for path in folder.iterdir() if path.is_file() and is_temporary(path.name)]
+    for path in removed:
+        path.unlink(missing_ok=True)
+    return removed

@@ -67,7 +67,7 @@ from typing import Any
 
 import numpy as np
 
-from robust_options._io import atomic_write, save_model_atomic, write_json_atomic
+from robust_options._io import atomic_write, is_temporary, remove_temporaries, save_model_atomic, write_json_atomic
 from robust_options.envs.registry import EnvTable
 
 __all__ = [
@@ -189,11 +189,15 @@ def run_status(out: str | os.PathLike[str]) -> str:
     could say so.
     """
     out = Path(out)
-    run = _read_run_json(out)
+    return _status_of(_read_run_json(out), alive=lambda: _lock_is_held(out))
+
+
+def _status_of(run: dict[str, Any] | None, alive: Callable[[], bool]) -> str:
+    """The status of ``run`` (``run.json``'s contents, ``None``: absent); ``alive`` says whether its lock is held."""
     if run is None:
         return "absent"
     status = str(run.get("status", "running"))
-    if status == "running" and not _lock_is_held(out):
+    if status == "running" and not alive():
         return "interrupted"
     return status if status in ("running", "interrupted", "finished") else "interrupted"
 
@@ -266,14 +270,13 @@ def _run_lock(out: Path) -> Iterator[None]:
 
 
 def _prepare_folder(out: Path, *, resume: bool, overwrite: bool) -> str:
-    """Check the folder against the request (changing nothing); return its status."""
-    if resume and overwrite:
-        raise RunFolderError("resume: resume and overwrite exclude each other (one continues a run, one discards it)")
-    if out.exists() and not out.is_dir():
-        raise RunFolderError(f"out: {out} exists and is not a directory")
-    status = run_status(out) if out.is_dir() else "absent"
-    if status == "running":
-        raise RunFolderError(f"out: a run is in progress in {out} (its process holds {out / _LOCK_NAME})")
+    """Check the folder against the request (changing nothing); return its status.
+
+    Called with the folder's lock held (:func:`train_run`): no other process trains there, so a
+    ``run.json`` saying ``running`` is an interrupted run. The lock file and the temporary files of
+    interrupted writes are the tool's own, and do not make a folder a user's.
+    """
+    status = _status_of(_read_run_json(out), alive=lambda: False)
     if resume:
         if status == "absent":
             raise RunFolderError(f"out: {out} holds no run to resume (no run.json)")
@@ -285,7 +288,7 @@ def _prepare_folder(out: Path, *, resume: bool, overwrite: bool) -> str:
                 "(was it trained with --checkpoint-freq 0?); --overwrite starts it again"
             )
         return status
-    entries = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+    entries = sorted(p.name for p in out.iterdir() if p.name != _LOCK_NAME and not is_temporary(p.name))
     shown = ", ".join(entries[:5]) + (", ..." if len(entries) > 5 else "")
     if entries and status == "absent":
         raise RunFolderError(
@@ -293,7 +296,7 @@ def _prepare_folder(out: Path, *, resume: bool, overwrite: bool) -> str:
             "clears run folders: choose another --out"
         )
     if entries and not overwrite:
-        what = f"a {status} run" if status != "absent" else "files"
+        what = f"a {status} run"
         raise RunFolderError(
             f"out: {out} already holds {what} ({shown}); pass --overwrite to replace it"
             + (" or --resume to continue it" if status == "interrupted" else "")
@@ -302,11 +305,41 @@ def _prepare_folder(out: Path, *, resume: bool, overwrite: bool) -> str:
 
 
 def _clear_folder(out: Path) -> None:
-    for path in out.iterdir():
+    """Empty a run folder but for its lock (held by this process), ``run.json`` last.
+
+    Interrupted half way, the folder is still a run folder (its ``run.json`` says so), which
+    ``--overwrite`` clears again.
+    """
+    paths = sorted(out.iterdir(), key=lambda path: path.name == "run.json")
+    for path in paths:
+        if path.name == _LOCK_NAME:
+            continue
         if path.is_dir() and not path.is_symlink():
             shutil.rmtree(path)
         else:
             path.unlink()
+
+
+def _first_missing(out: Path) -> Path | None:
+    """The outermost of ``out`` and its parents that does not exist (``None``: ``out`` exists)."""
+    missing = None
+    for path in (out, *out.parents):
+        if path.exists():
+            break
+        missing = path
+    return missing
+
+
+def _remove_made(out: Path, made: Path) -> None:
+    """Remove ``out`` and its parents up to ``made`` (made by this call) if they hold nothing but the lock."""
+    if any(path.name != _LOCK_NAME for path in out.iterdir()):
+        return
+    (out / _LOCK_NAME).unlink(missing_ok=True)
+    for path in (out, *out.parents):
+        with contextlib.suppress(OSError):  # not empty: something else was put there meanwhile
+            path.rmdir()
+        if path == made:
+            break
 
 
 # ---------------------------------------------------------------------------------- building
@@ -696,6 +729,46 @@ def train_run(
         RunConfigError: the env or algorithm cannot be built as configured.
         KeyboardInterrupt: after saving, on Ctrl-C (``run.json`` then says ``interrupted``).
     """
+    try:
+        config.check()
+    except ValueError as error:
+        raise RunConfigError(str(error)) from error
+    if resume and overwrite:
+        raise RunFolderError("resume: resume and overwrite exclude each other (one continues a run, one discards it)")
+    out = config.run_dir
+    if out.exists() and not out.is_dir():
+        raise RunFolderError(f"out: {out} exists and is not a directory")
+    made = _first_missing(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)  # the lock lives in the folder
+    except OSError as error:
+        raise RunFolderError(f"out: cannot create {out} ({error.strerror or error})") from None
+    # The lock comes before anything in the folder is read: of two processes asked for one folder
+    # (two --overwrite at once), one trains and the other is refused; neither writes into the other's run.
+    lock_made = not (out / _LOCK_NAME).exists()
+    with _run_lock(out):
+        try:
+            return _train_locked(config, out, resume=resume, overwrite=overwrite, callbacks=callbacks, log=log)
+        except BaseException as error:
+            if made is not None:
+                _remove_made(out, made)
+            elif lock_made and isinstance(error, RunFolderError) and not (out / "run.json").exists():
+                # A refused request leaves a folder of the user's as it was. A run folder keeps its
+                # lock file: another process may be about to take it.
+                (out / _LOCK_NAME).unlink(missing_ok=True)
+            raise
+
+
+def _train_locked(
+    config: RunConfig,
+    out: Path,
+    *,
+    resume: bool,
+    overwrite: bool,
+    callbacks: Sequence[Any],
+    log: Callable[[str], None] | None,
+) -> dict[str, Any]:
+    """:func:`train_run`'s work, with the folder's lock held."""
     from stable_baselines3.common.callbacks import CallbackList
 
     from robust_options.algos.registry import get_algorithm
@@ -703,11 +776,6 @@ def train_run(
     from robust_options.eval.rollouts import jsonable
 
     say = log or (lambda _: None)
-    try:
-        config.check()
-    except ValueError as error:
-        raise RunConfigError(str(error)) from error
-    out = config.run_dir
     env_id = resolve_env_id(config.env)
     try:
         spec = get_algorithm(config.algo)
@@ -784,98 +852,102 @@ def train_run(
     # From here on the folder is changed.
     if previous_status != "absent" and not resume:
         _clear_folder(out)
-    out.mkdir(parents=True, exist_ok=True)
+    for folder in (out, out / "checkpoints"):
+        remove_temporaries(folder)  # of writes killed half way: no process writes here but this one
     start = int(model.num_timesteps)
+    run.update(status="running", num_timesteps=start)
+    run.setdefault("started", _now())
+    # At once: from here a kill leaves a run folder that --overwrite clears (or --resume continues).
+    write_json_atomic(out / "run.json", run)
     stop = _StopRequest()
-    with _run_lock(out):
-        run["logs"] = _configure_logger(model, out, tensorboard, config.verbose, start)
-        warnings_: list[str] = []
-        learning_starts = getattr(model, "learning_starts", None)
-        if isinstance(learning_starts, (int, np.integer)) and learning_starts >= config.steps:
-            message = (
-                f"learning_starts={learning_starts} >= steps={config.steps}: the run collects experience but makes "
-                "no gradient update (lower learning_starts with --set, or train for more steps)"
-            )
-            warnings.warn(message, RuntimeWarning, stacklevel=2)
-            warnings_.append(message)
-        if warnings_:
-            run["warnings"] = [*run.get("warnings", []), *warnings_]
-
-        eval_callback = None
-        if run["eval"]["freq"] > 0:
-            eval_callback = RobustEvalCallback(
-                env_id,
-                env_kwargs=config.env_kwargs,
-                eval_freq=run["eval"]["freq"],
-                length=run["eval"]["length"],
-                adversaries=list(config.eval_adversaries),
-                n_episodes=config.eval_episodes,
-                seed=config.eval_seed,
-                csv_path=out / "eval.csv",
-                adversary_kwargs=run["eval"]["adversary_kwargs"],
-                append=resume,
-                best_model_save_path=out,
-                verbose=1 if log is not None else 0,
-            )
-            if resume:
-                eval_callback.keep_rows_until(start)
-        saver = _checkpoint_callback(
-            save_freq=run["checkpoint_freq"], folder=out / "checkpoints", stop=stop, eval_callback=eval_callback
+    run["logs"] = _configure_logger(model, out, tensorboard, config.verbose, start)
+    warnings_: list[str] = []
+    learning_starts = getattr(model, "learning_starts", None)
+    if isinstance(learning_starts, (int, np.integer)) and learning_starts >= config.steps:
+        message = (
+            f"learning_starts={learning_starts} >= steps={config.steps}: the run collects experience but makes "
+            "no gradient update (lower learning_starts with --set, or train for more steps)"
         )
-        if state is not None:
-            saver.elapsed_before = float(state.get("wall_time_s", 0.0))
-            saver.saved.append(start)
-            if eval_callback is not None:
-                eval_callback.wall_time_offset = saver.elapsed_before
-        if resume:
-            _drop_checkpoints_after(out / "checkpoints", start)
-        chain = [c for c in (eval_callback, saver) if c is not None] + list(callbacks)
+        warnings.warn(message, RuntimeWarning, stacklevel=2)
+        warnings_.append(message)
+    if warnings_:
+        run["warnings"] = [*run.get("warnings", []), *warnings_]
 
-        run.update(status="running", num_timesteps=start)
-        run.setdefault("started", _now())
-        write_json_atomic(out / "run.json", run)
-        started = time.perf_counter()
-        if state is not None:
-            _restore_rng_state(model, state["rng"])  # last: loading and building drew from the generators
-        try:
-            with stop.handling_sigint():
-                if config.steps > start:
-                    model.learn(
-                        total_timesteps=config.steps - start,
-                        callback=CallbackList(chain),
-                        progress_bar=config.progress,
-                        reset_num_timesteps=checkpoint is None,
-                    )
-        except KeyboardInterrupt:
-            save_model_atomic(model, out / "model.zip")
-            run.update(
-                status="interrupted",
-                num_timesteps=int(model.num_timesteps),
-                interrupted=_now(),
-                wall_time_s=round(saver.elapsed_before + time.perf_counter() - started, 3),
-                latest_checkpoint=None if latest_checkpoint(out) is None else latest_checkpoint(out)[0],  # type: ignore[index]
-            )
-            write_json_atomic(out / "run.json", run)
-            say(f"interrupted at {model.num_timesteps} steps; model saved to {out / 'model.zip'}")
-            say(f"continue with: robust-options train ... --out {out} --resume")
-            raise
-        finally:
-            env.close()
-            if model.get_env() is not None:
-                model.get_env().close()
+    eval_callback = None
+    if run["eval"]["freq"] > 0:
+        eval_callback = RobustEvalCallback(
+            env_id,
+            env_kwargs=config.env_kwargs,
+            eval_freq=run["eval"]["freq"],
+            length=run["eval"]["length"],
+            adversaries=list(config.eval_adversaries),
+            n_episodes=config.eval_episodes,
+            seed=config.eval_seed,
+            csv_path=out / "eval.csv",
+            adversary_kwargs=run["eval"]["adversary_kwargs"],
+            append=resume,
+            best_model_save_path=out,
+            verbose=1 if log is not None else 0,
+        )
+        if resume:
+            eval_callback.keep_rows_until(start)
+    saver = _checkpoint_callback(
+        save_freq=run["checkpoint_freq"], folder=out / "checkpoints", stop=stop, eval_callback=eval_callback
+    )
+    if state is not None:
+        saver.elapsed_before = float(state.get("wall_time_s", 0.0))
+        saver.saved.append(start)
+        if eval_callback is not None:
+            eval_callback.wall_time_offset = saver.elapsed_before
+    if resume:
+        _drop_checkpoints_after(out / "checkpoints", start)
+    chain = [c for c in (eval_callback, saver) if c is not None] + list(callbacks)
+
+    run.update(status="running", num_timesteps=start)
+    run.setdefault("started", _now())
+    write_json_atomic(out / "run.json", run)
+    started = time.perf_counter()
+    if state is not None:
+        _restore_rng_state(model, state["rng"])  # last: loading and building drew from the generators
+    try:
+        with stop.handling_sigint():
+            if config.steps > start:
+                model.learn(
+                    total_timesteps=config.steps - start,
+                    callback=CallbackList(chain),
+                    progress_bar=config.progress,
+                    reset_num_timesteps=checkpoint is None,
+                )
+    except KeyboardInterrupt:
         save_model_atomic(model, out / "model.zip")
         run.update(
-            status="finished",
+            status="interrupted",
             num_timesteps=int(model.num_timesteps),
+            interrupted=_now(),
             wall_time_s=round(saver.elapsed_before + time.perf_counter() - started, 3),
-            finished=_now(),
+            latest_checkpoint=None if latest_checkpoint(out) is None else latest_checkpoint(out)[0],  # type: ignore[index]
         )
-        if eval_callback is not None and eval_callback.rows:
-            run["final_evaluation"] = jsonable(eval_callback.rows[-1])
-        best = None if eval_callback is None else eval_callback.best
-        if best is not None:
-            run["best_model"] = {key: best[key] for key in ("timesteps", "score", "adversary", "selection_seed")}
         write_json_atomic(out / "run.json", run)
+        say(f"interrupted at {model.num_timesteps} steps; model saved to {out / 'model.zip'}")
+        say(f"continue with: robust-options train ... --out {out} --resume")
+        raise
+    finally:
+        env.close()
+        if model.get_env() is not None:
+            model.get_env().close()
+    save_model_atomic(model, out / "model.zip")
+    run.update(
+        status="finished",
+        num_timesteps=int(model.num_timesteps),
+        wall_time_s=round(saver.elapsed_before + time.perf_counter() - started, 3),
+        finished=_now(),
+    )
+    if eval_callback is not None and eval_callback.rows:
+        run["final_evaluation"] = jsonable(eval_callback.rows[-1])
+    best = None if eval_callback is None else eval_callback.best
+    if best is not None:
+        run["best_model"] = {key: best[key] for key in ("timesteps", "score", "adversary", "selection_seed")}
+    write_json_atomic(out / "run.json", run)
     say(f"trained {spec.name} on {env_id} for {model.num_timesteps} steps in {run['wall_time_s']:.1f} s")
     if best is not None:
         assert eval_callback is not None

@@ -25,6 +25,7 @@ from robust_options.experiments.spec import (
 )
 from robust_options.experiments.sweep import (
     BACKENDS,
+    MANIFEST,
     PlannedRun,
     SweepResult,
     check_finished,
@@ -86,6 +87,7 @@ def reproduce(
     out = Path(out) if out is not None else Path("runs") / f"reproduce-{spec.name}"
     if not train:
         return SweepResult(), aggregate(out)
+    _check_sweep_folder(out)
     runs = plan(spec, out, methods=methods, seeds=seeds, scale=scale, settings=settings, command=command)
     from robust_options.runs import run_status
 
@@ -108,3 +110,19 @@ def reproduce(
         write_manifest(spec, runs, out, **details)
     summary = aggregate(out)
     return result, summary
+
+
+def _check_sweep_folder(out: Path) -> None:
+    """Refuse an ``out`` that holds files but is no sweep's folder (no ``sweep.json``): its figure,
+    summaries and logs would replace the user's files of those names."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out: {out} exists and is not a directory")
+    if out.is_dir() and not (out / MANIFEST).is_file():
+        # Run folders (runs/) planned into it by hand are a sweep's own; anything else is the user's.
+        entries = sorted(path.name for path in out.iterdir() if path.name not in ("runs", ".sweep.lock"))
+        if entries:
+            shown = ", ".join(entries[:5]) + (", ..." if len(entries) > 5 else "")
+            raise ValueError(
+                f"out: {out} holds files ({shown}) but no {MANIFEST}, so it is not a sweep's folder; "
+                "choose another --out (an empty or new folder)"
+            )

@@ -66,6 +66,8 @@ EXPERIMENTS: dict[str, str] = {"rooms": "Figure 3", "f110": "Figure 4", "rooms-a
 SETTINGS = ("library", "paper", "both")
 ADVERSARIES = ("random", "mcts", "exhaustive")
 _METHOD_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
+# An experiment's name becomes a folder name (runs/reproduce-<name>): no separators, no dots.
+_EXPERIMENT_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
 
 
 class SpecError(ValueError):
@@ -307,6 +309,12 @@ def _parse(data: dict[str, Any], lines: dict[tuple[str, ...], int], path: Path) 
     experiment = _Reader(data["experiment"], ("experiment",), lines, path)
     experiment.known(_EXPERIMENT_KEYS)
     name = experiment.get("name", str, required=True)
+    if not _EXPERIMENT_NAME.match(name):
+        experiment.fail(
+            ("name",),
+            f"experiment.name {name!r}: a name is letters, digits, '_' and '-', starting with a letter or digit "
+            "(it names the sweep's folder, runs/reproduce-<name>)",
+        )
     env = experiment.get("env", str, required=True)
     env_id = _env_id(env)
     if env_id is None:
