@@ -178,6 +178,29 @@ def test_plan_scales_budgets_and_step_hyperparameters(tmp_path):
         plan(spec, tmp_path, methods=["rosac"], scale=0)
 
 
+def test_sweeps_have_upper_bounds_on_seeds_scale_and_steps(tmp_path):
+    spec = load_spec("rooms")
+    # Each was a MemoryError, an OverflowError traceback, or a run that trained until stopped.
+    with pytest.raises(ValueError, match="seeds must be a positive integer of at most 10,000"):
+        plan(spec, tmp_path, methods=["rosac"], seeds=300_000_000)
+    for scale in (1e308, 1e7):
+        with pytest.raises(ValueError, match=r"scale: .* above the 1,000,000,000,000 steps a run may take"):
+            plan(spec, tmp_path, methods=["rosac"], scale=scale)
+    text = TINY.replace("steps = 200", "steps = 100000000000000000000000")
+    with pytest.raises(SpecError, match=r"experiment\.steps must be at most 1,000,000,000,000"):
+        load_spec(write_spec(tmp_path, text))
+    with pytest.raises(ValueError, match="steps must be a positive integer of at most"):
+        run_layer.RunConfig(env="rooms", algo="sac", steps=10**23, out=tmp_path / "run").check()
+    done = subprocess.run(
+        [sys.executable, "-m", "robust_options.cli", "reproduce", "rooms", "--methods", "rosac", "--scale", "1e308",
+         "--out", str(tmp_path / "sweep")],
+        capture_output=True, text=True, timeout=120,
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")},
+    )  # fmt: skip
+    assert done.returncode == 2 and "above the" in done.stderr and "Traceback" not in done.stderr
+    assert not (tmp_path / "sweep").exists()
+
+
 def test_plan_settings_both_runs_paper_tables_beside_the_library(tmp_path):
     text = TINY.replace("[methods.naive]", "[methods.rosac.paper]\nrelabel = false\n\n[methods.naive]")
     spec = load_spec(write_spec(tmp_path, text))

@@ -38,6 +38,13 @@ class ArgumentTypeError(TypeError, ValueError):
     """
 
 
+#: The most env steps a run or a sweep's run may take: far past any training (a thousand years at
+#: 30,000 steps/s), and below 2**53, so a step count stays exact through a float (``--scale``).
+MAX_STEPS = 10**12
+#: The most seeds a sweep may plan (each one is a run folder per method).
+MAX_SEEDS = 10_000
+
+
 def _wrong_type(value: Any, name: str, rule: str) -> ArgumentTypeError:
     return ArgumentTypeError(f"{name} must be {rule}, got {value!r} of type {type(value).__name__}")
 
@@ -65,17 +72,21 @@ def integer(value: Any, name: str, *, rule: str = "an integer") -> int:
     return int(value)
 
 
-def positive_int(value: Any, name: str, *, minimum: int = 1, allow_none: bool = False) -> Any:
-    """``value`` as an ``int`` if it is an integer (not a bool) ``>= minimum``; ``None`` too with ``allow_none``.
+def positive_int(
+    value: Any, name: str, *, minimum: int = 1, maximum: int | None = None, allow_none: bool = False
+) -> Any:
+    """``value`` as an ``int`` if it is an integer (not a bool) ``>= minimum`` (and ``<= maximum``);
+    ``None`` too with ``allow_none``.
 
-    ``ArgumentTypeError`` for a non-integer, ``ValueError`` for one below ``minimum``, both naming ``name``.
+    ``ArgumentTypeError`` for a non-integer, ``ValueError`` for one out of range, both naming ``name``.
     """
     if value is None and allow_none:
         return None
     rule = {0: "a non-negative integer", 1: "a positive integer"}.get(minimum, f"an integer >= {minimum}")
+    rule += "" if maximum is None else f" of at most {maximum:,}"
     rule += " or None" if allow_none else ""
     number = integer(value, name, rule=rule)
-    if number < minimum:
+    if number < minimum or (maximum is not None and number > maximum):
         raise _out_of_range(value, name, rule)
     return number
 

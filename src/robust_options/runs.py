@@ -161,9 +161,9 @@ class RunConfig:
 
     def check(self) -> None:
         """``ValueError`` naming the field for values no run can take."""
-        from robust_options._validation import integer, positive_int
+        from robust_options._validation import MAX_STEPS, integer, positive_int
 
-        positive_int(self.steps, "steps")
+        positive_int(self.steps, "steps", maximum=MAX_STEPS)
         positive_int(self.eval_episodes, "eval_episodes")
         positive_int(self.eval_length, "eval_length", allow_none=True)
         positive_int(self.mcts_simulations, "mcts_simulations")

@@ -48,6 +48,8 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
+from robust_options._validation import MAX_SEEDS, MAX_STEPS
+
 __all__ = [
     "ADVERSARIES",
     "EXPERIMENTS",
@@ -284,10 +286,14 @@ class _Reader:
             self.fail((key,), f"{self._name(key)} must be {expected}, got {value!r}")
         return value
 
-    def integer(self, key: str, default: Any = None, *, minimum: int = 1, required: bool = False) -> Any:
+    def integer(
+        self, key: str, default: Any = None, *, minimum: int = 1, maximum: int | None = None, required: bool = False
+    ) -> Any:
         value = self.get(key, int, default, required=required)
         if key in self.table and value < minimum:
             self.fail((key,), f"{self._name(key)} must be at least {minimum}, got {value}")
+        if key in self.table and maximum is not None and value > maximum:
+            self.fail((key,), f"{self._name(key)} must be at most {maximum:,}, got {value:,}")
         return value
 
     def strings(self, key: str, default: tuple[str, ...]) -> tuple[str, ...]:
@@ -327,8 +333,8 @@ def _parse(data: dict[str, Any], lines: dict[tuple[str, ...], int], path: Path) 
         )
     assert env_id is not None  # fail() raised otherwise
     env_kwargs = experiment.get("env_kwargs", dict, {})
-    seeds = experiment.integer("seeds", required=True)
-    steps = experiment.integer("steps", required=True)
+    seeds = experiment.integer("seeds", maximum=MAX_SEEDS, required=True)
+    steps = experiment.integer("steps", maximum=MAX_STEPS, required=True)
     step_hyperparameters = experiment.strings("step_hyperparameters", ())
 
     evaluation_table = _Reader(data.get("evaluation", {}), ("evaluation",), lines, path)
@@ -379,7 +385,7 @@ def _parse(data: dict[str, Any], lines: dict[tuple[str, ...], int], path: Path) 
             name=method_name,
             algo=method.get("algo", str, method_name).lower(),
             label=method.get("label", str, method_name.upper()),
-            steps=method.integer("steps", None),
+            steps=method.integer("steps", None, maximum=MAX_STEPS),
             cpus=method.integer("cpus", 1),
             hyperparameters=dict(hyperparameters),
             paper=dict(paper),

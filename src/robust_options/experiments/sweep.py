@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from robust_options._validation import positive, positive_int
+from robust_options._validation import MAX_SEEDS, MAX_STEPS, positive, positive_int
 from robust_options.experiments.spec import SETTINGS, ExperimentSpec, MethodSpec
 
 __all__ = [
@@ -100,7 +100,11 @@ class SweepResult:
 
 # ---------------------------------------------------------------------------------- planning
 def _scaled(value: int, scale: float) -> int:
-    return max(1, round(value * scale))
+    """``value`` steps times ``scale``, at least 1; ``ValueError`` past :data:`MAX_STEPS`."""
+    scaled = value * scale
+    if not scaled <= MAX_STEPS:
+        raise ValueError(f"scale: {scale:g} times {value:,} steps is above the {MAX_STEPS:,} steps a run may take")
+    return max(1, round(scaled))
 
 
 def _default_value(algo: str, env_id: str, name: str) -> Any:
@@ -168,7 +172,7 @@ def plan(
     if settings not in SETTINGS:
         raise ValueError(f"settings must be one of {SETTINGS}, got {settings!r}")
     positive(scale, "scale")
-    positive_int(seeds, "seeds", allow_none=True)
+    positive_int(seeds, "seeds", maximum=MAX_SEEDS, allow_none=True)
     chosen = spec.check_methods(methods, settings=settings)
     out = Path(out)
     evaluation = spec.evaluation
