@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import fcntl
+import hashlib
 import json
 import os
 import shutil
@@ -357,6 +358,106 @@ def test_a_refused_request_leaves_no_folder_and_no_lock_behind(tmp_path):
     with pytest.raises(RunFolderError, match="not a run folder"):
         train_run(config(stranger), overwrite=True, log=None)
     assert sorted(p.name for p in stranger.iterdir()) == ["notes.txt"]
+
+
+# ---------------------------------------------------------------------------------- issue 33: what --resume trusts
+class RunsACommand:
+    """Unpickled by plain ``pickle``, this touches a file: a crafted checkpoint's payload."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+@pytest.fixture
+def interrupted_run(tmp_path) -> Path:
+    folder = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        train_run(config(folder, steps=200), callbacks=[InterruptAt(157)], log=None)
+    return folder
+
+
+def test_a_crafted_state_file_or_replay_buffer_runs_nothing(interrupted_run, tmp_path):
+    import pickle
+
+    marker = tmp_path / "pwned"
+    checkpoints = interrupted_run / "checkpoints"
+    state_path = checkpoints / "model_state_100_steps.pkl"
+    state = pickle.loads(state_path.read_bytes())
+    for path, payload in (
+        (state_path, pickle.dumps({**state, "eval_rows": RunsACommand(marker)})),
+        (state_path, pickle.dumps({**state, "envs": pickle.dumps([RunsACommand(marker)])})),
+        (checkpoints / "model_replay_buffer_100_steps.pkl", pickle.dumps(RunsACommand(marker))),
+    ):
+        original = path.read_bytes()
+        path.write_bytes(payload)
+        if path.name.startswith("model_replay_buffer"):
+            # Its digest in the state file is refused first; with a matching digest, the pickle itself is.
+            forged = {**state, "sha256": {**state["sha256"], "replay_buffer": hashlib.sha256(payload).hexdigest()}}
+            state_path.write_bytes(pickle.dumps(forged))
+        with pytest.raises(RunFolderError, match=r"posix\.system .*never code"):
+            train_run(config(interrupted_run, steps=200), resume=True, log=None)
+        assert not marker.exists()
+        path.write_bytes(original)
+        state_path.write_bytes(pickle.dumps(state))
+    # The untouched checkpoint still resumes.
+    assert train_run(config(interrupted_run, steps=200), resume=True, log=None)["status"] == "finished"
+
+
+def test_a_crafted_model_zip_runs_nothing(interrupted_run, tmp_path):
+    import base64
+    import pickle
+    import zipfile
+
+    marker = tmp_path / "pwned"
+    checkpoints = interrupted_run / "checkpoints"
+    zip_path = checkpoints / "model_100_steps.zip"
+    with zipfile.ZipFile(zip_path) as archive:
+        entries = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(entries["data"])
+    data["lr_schedule"] = {":serialized:": base64.b64encode(pickle.dumps(RunsACommand(marker))).decode()}
+    entries["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(zip_path, "w") as archive:
+        for name, content in entries.items():
+            archive.writestr(name, content)
+    state_path = checkpoints / "model_state_100_steps.pkl"
+    state = pickle.loads(state_path.read_bytes())
+    state["sha256"]["model"] = hashlib.sha256(zip_path.read_bytes()).hexdigest()  # a forger matches it too
+    state_path.write_bytes(pickle.dumps(state))
+    with pytest.raises(RunFolderError, match=r"lr_schedule.*posix\.system"):
+        train_run(config(interrupted_run, steps=200), resume=True, log=None)
+    assert not marker.exists()
+
+
+def test_a_swapped_or_damaged_checkpoint_is_refused_with_its_name(interrupted_run, tmp_path):
+    import pickle
+
+    checkpoints = interrupted_run / "checkpoints"
+    zip_path, state_path = checkpoints / "model_100_steps.zip", checkpoints / "model_state_100_steps.pkl"
+    original_zip, original_state = zip_path.read_bytes(), state_path.read_bytes()
+    # Another run's model ([8, 8], not this run's [16, 16]) in place of the one trained on.
+    other = tmp_path / "other"
+    train_run(config(other, steps=100, hyperparameters={**TINY, "policy_kwargs": {"net_arch": [8, 8]}}), log=None)
+    zip_path.write_bytes((other / "checkpoints" / "model_100_steps.zip").read_bytes())
+    with pytest.raises(RunFolderError, match=r"model_100_steps\.zip is not the file saved with .*SHA-256"):
+        train_run(config(interrupted_run, steps=200), resume=True, log=None)
+    zip_path.write_bytes(original_zip)
+    # Another run's state file (seed 3 against this run's seed 3, but other hyperparameters).
+    state_path.write_bytes((other / "checkpoints" / "model_state_100_steps.pkl").read_bytes())
+    with pytest.raises(RunFolderError, match="belongs to another run"):
+        train_run(config(interrupted_run, steps=200), resume=True, log=None)
+    # Damaged files: a traceback before (EOFError, UnpicklingError, BadZipFile), a message now.
+    for path, damaged in ((state_path, original_state[:100]), (state_path, b"not a pickle"), (zip_path, b"PK")):
+        state_path.write_bytes(original_state)
+        path.write_bytes(damaged)
+        with pytest.raises(RunFolderError, match=r"resume: .*(cannot be read|SHA-256).*--overwrite"):
+            train_run(config(interrupted_run, steps=200), resume=True, log=None)
+    zip_path.write_bytes(original_zip)
+    state_path.write_bytes(pickle.dumps([1, 2]))
+    with pytest.raises(RunFolderError, match="is not a checkpoint's state file"):
+        train_run(config(interrupted_run, steps=200), resume=True, log=None)
 
 
 # ---------------------------------------------------------------------------------- item 5: atomic writes

@@ -246,20 +246,27 @@ def check_saved_model(path: Any, class_name: str) -> None:
     import zipfile
 
     if isinstance(path, io.IOBase):
-        return  # an open stream: SB3 reads it; nothing to peek at without consuming it
-    shown = os.fspath(path)
-    candidates = [shown] if os.path.exists(shown) or shown.endswith(".zip") else [shown, shown + ".zip"]
-    existing = next((p for p in candidates if os.path.isfile(p)), None)
-    if existing is None:
-        raise ValueError(f"path: no model file at {shown}")
+        if not path.seekable():
+            return  # a stream read once: SB3 reads it; nothing to peek at without consuming it
+        shown = "the model stream"
+        existing: Any = path
+        start = path.tell()
+    else:
+        shown = os.fspath(path)
+        candidates = [shown] if os.path.exists(shown) or shown.endswith(".zip") else [shown, shown + ".zip"]
+        existing = next((p for p in candidates if os.path.isfile(p)), None)
+        if existing is None:
+            raise ValueError(f"path: no model file at {shown}")
     try:
         with zipfile.ZipFile(existing) as archive:
             names = set(archive.namelist())
             data = json.loads(archive.read("data")) if "data" in names else None
+        if isinstance(path, io.IOBase):
+            path.seek(start)  # where SB3 will read from
     except (zipfile.BadZipFile, OSError, ValueError) as error:
         raise ValueError(f"path: {shown} is not a model saved by Stable-Baselines3 (unreadable zip: {error})") from None
-    if data is None:
-        raise ValueError(f"path: {shown} is not a model saved by Stable-Baselines3 (its zip has no 'data' entry)")
+    if not isinstance(data, dict):
+        raise ValueError(f"path: {shown} is not a model saved by Stable-Baselines3 (its zip has no 'data' object)")
     if "policy.pth" not in names:
         raise ValueError(f"path: {shown} holds no policy.pth (the network weights); the file is incomplete or damaged")
     saved = data.get("robust_options_class")

@@ -39,6 +39,14 @@ step, saves a checkpoint there (if checkpoints are on), ``model.zip``, sets ``st
 ``interrupted`` and raises :class:`KeyboardInterrupt`; a second one stops at once (``model.zip`` is
 then the model as it was; resuming goes back to the latest checkpoint).
 
+**What ``--resume`` trusts.** A checkpoint is three files: the SB3 model zip, the replay buffer
+and the state file (pickles, as SB3's own replay buffer file is). Resuming reads them without
+running code from the folder (:mod:`robust_options._safe_pickle`: only classes and data of the
+packages a run is built from, and of the run's own env, are read; a file naming anything else
+is refused); the zip and the buffer must be the very files saved with the state file (the
+SHA-256 it records), and the state file must be this run's (algorithm, env, seed and
+hyperparameters as ``run.json`` says). A damaged or foreign file is refused with its name.
+
 **Is a run alive?** ``train_run`` holds an exclusive ``flock`` on ``DIR/.lock`` while it runs; the
 operating system drops it when the process ends, however it ends. :func:`run_status` reads a
 ``running`` run whose lock is free as ``interrupted`` (the process died without saying so).
@@ -531,6 +539,89 @@ def _pickle_envs(envs: list[Any]) -> bytes:
             multitask.set_adversary(adversary)
 
 
+def _env_packages(env_id: str) -> tuple[str, ...]:
+    """The modules of the run's env and of its registered wrappers: installed code, which a
+    checkpoint's pickles may name besides robust-options' own (:mod:`robust_options._safe_pickle`)."""
+    import gymnasium
+
+    spec = gymnasium.spec(env_id)
+    points = [spec.entry_point, *(wrapper.entry_point for wrapper in spec.additional_wrappers)]
+    modules = [point.split(":")[0] if isinstance(point, str) else getattr(point, "__module__", "") for point in points]
+    return tuple(module for module in modules if module)
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for chunk in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _load_checkpoint(
+    spec: Any, env: Any, env_id: str, files: dict[str, Path], run: dict[str, Any], *, where: str
+) -> tuple[Any, dict[str, Any]]:
+    """The model of a checkpoint (its replay buffer and training envs restored) and its state file's contents.
+
+    Nothing in the folder can run code (:mod:`robust_options._safe_pickle`); the model zip and the
+    replay buffer must be the files saved with the state file (their SHA-256), and the state file
+    that of this run. ``RunFolderError`` naming the file otherwise, a damaged one included.
+    """
+    import hashlib
+    import io
+    import zipfile
+
+    from robust_options import _safe_pickle
+    from robust_options.eval.rollouts import jsonable
+
+    packages = _env_packages(env_id)
+    refusal = "; --overwrite starts the run again (docs/cli.md, 'What --resume trusts')"
+    try:
+        state = _safe_pickle.load(files["state"], packages=packages)
+        if not isinstance(state, dict) or "rng" not in state:
+            raise RunFolderError(f"resume: {files['state']} is not a checkpoint's state file{refusal}")
+        for key, value in (state.get("run") or {}).items():
+            if jsonable(value) != run.get(key):
+                raise RunFolderError(
+                    f"resume: {files['state']} belongs to another run ({key}: {value!r}, run.json: "
+                    f"{run.get(key)!r}){refusal}"
+                )
+        contents = {}
+        for name in ("model", "replay_buffer"):
+            if name not in files:
+                continue
+            contents[name] = files[name].read_bytes()
+            saved = (state.get("sha256") or {}).get(name)
+            if saved is not None and saved != hashlib.sha256(contents[name]).hexdigest():
+                raise RunFolderError(
+                    f"resume: {files[name]} is not the file saved with {files['state'].name} (its SHA-256 "
+                    f"differs): it was replaced or damaged{refusal}"
+                )
+        _safe_pickle.check_model_zip(contents["model"], packages=packages, source=str(files["model"]))
+        model = spec.load(io.BytesIO(contents["model"]), env=env, force_reset=False)
+        if "replay_buffer" in contents:
+            _safe_pickle.check_loads(contents["replay_buffer"], packages=packages, source=str(files["replay_buffer"]))
+            model.load_replay_buffer(io.BytesIO(contents["replay_buffer"]))
+        elif getattr(model, "replay_buffer", None) is not None:
+            raise RunFolderError(f"resume: {where} lacks its replay buffer{refusal}")
+        if state.get("envs") is not None:
+            model.get_env().envs = _safe_pickle.loads(state["envs"], packages=packages, source=str(files["state"]))
+        if state["rng"].get("action_noise") is not None:
+            state["rng"]["action_noise"] = _safe_pickle.loads(
+                state["rng"]["action_noise"], packages=packages, source=str(files["state"])
+            )
+    except RunFolderError:
+        raise
+    except _safe_pickle.UntrustedPickleError as error:
+        raise RunFolderError(f"resume: {error}{refusal}") from None
+    except (OSError, EOFError, zipfile.BadZipFile, pickle.UnpicklingError, ValueError, KeyError, TypeError,
+            AttributeError, IndexError, ImportError) as error:  # fmt: skip
+        raise RunFolderError(f"resume: {where} cannot be read ({type(error).__name__}: {error}){refusal}") from None
+    return model, state
+
+
 def _rng_state(model: Any) -> dict[str, Any]:
     import torch
 
@@ -558,7 +649,7 @@ def _restore_rng_state(model: Any, state: dict[str, Any]) -> None:
     if state.get("action_space") is not None:
         model.action_space.np_random.bit_generator.state = state["action_space"]
     if state.get("action_noise") is not None:
-        model.action_noise = pickle.loads(state["action_noise"])
+        model.action_noise = state["action_noise"]  # read by _load_checkpoint (safely)
 
 
 class _StopRequest:
@@ -592,8 +683,12 @@ def _checkpoint_callback(**kwargs: Any):
     class ResumableCheckpoint(BaseCallback):
         """Save a resumable checkpoint every ``save_freq`` env steps, where resuming is exact (see the module)."""
 
-        def __init__(self, save_freq: int, folder: Path, stop: _StopRequest, eval_callback: Any) -> None:
+        def __init__(
+            self, save_freq: int, folder: Path, stop: _StopRequest, eval_callback: Any, run: dict[str, Any]
+        ) -> None:
             super().__init__()
+            # What the state file says it belongs to, checked against run.json at a resume.
+            self.identity = {key: run[key] for key in ("env_id", "algo", "seed", "hyperparameters")}
             self.save_freq = save_freq
             self.folder = folder
             self.stop = stop
@@ -639,13 +734,17 @@ def _checkpoint_callback(**kwargs: Any):
             """Write ``model_<steps>_steps.zip``, the replay buffer and, last, the state file."""
             self.folder.mkdir(parents=True, exist_ok=True)
             model: Any = self.model
-            save_model_atomic(model, self.folder / f"model_{steps}_steps.zip")
+            written = {"model": self.folder / f"model_{steps}_steps.zip"}
+            save_model_atomic(model, written["model"])
             if getattr(model, "replay_buffer", None) is not None:
-                with atomic_write(self.folder / f"model_replay_buffer_{steps}_steps.pkl", "wb") as handle:
+                written["replay_buffer"] = self.folder / f"model_replay_buffer_{steps}_steps.pkl"
+                with atomic_write(written["replay_buffer"], "wb") as handle:
                     model.save_replay_buffer(handle)
             envs = _training_envs(self.model) if self._off_policy else None
             state = {
                 "version": STATE_VERSION,
+                "run": self.identity,
+                "sha256": {name: _sha256(path) for name, path in written.items()},
                 "num_timesteps": steps,
                 "rng": _rng_state(self.model),
                 "envs": None if envs is None else _pickle_envs(envs),
@@ -826,16 +925,9 @@ def _train_locked(
             state = None
         else:
             steps, files = checkpoint
-            with open(files["state"], "rb") as handle:
-                state = pickle.load(handle)
-            model = spec.load(str(files["model"]), env=env, force_reset=False)
-            if "replay_buffer" in files:
-                model.load_replay_buffer(str(files["replay_buffer"]))
-            elif getattr(model, "replay_buffer", None) is not None:
-                raise RunFolderError(f"resume: the checkpoint at {steps} steps in {out} lacks its replay buffer")
-            if state.get("envs") is not None:
-                model.get_env().envs = pickle.loads(state["envs"])
-            elif not getattr(model, "saves_all_training_state", False):
+            where = f"the checkpoint at {steps} steps in {out}"
+            model, state = _load_checkpoint(spec, env, env_id, files, run, where=where)
+            if state.get("envs") is None and not getattr(model, "saves_all_training_state", False):
                 message = (
                     f"resume: {spec.name} continues from the checkpoint at {steps} steps, but maybe not exactly "
                     "as an uninterrupted run would: the model does not say that its checkpoint holds all its "
@@ -892,7 +984,7 @@ def _train_locked(
         if resume:
             eval_callback.keep_rows_until(start)
     saver = _checkpoint_callback(
-        save_freq=run["checkpoint_freq"], folder=out / "checkpoints", stop=stop, eval_callback=eval_callback
+        save_freq=run["checkpoint_freq"], folder=out / "checkpoints", stop=stop, eval_callback=eval_callback, run=run
     )
     if state is not None:
         saver.elapsed_before = float(state.get("wall_time_s", 0.0))
