@@ -584,6 +584,41 @@ def test_arosac_and_its_baselines_resume_exactly_from_an_iteration_end(tmp_path,
     assert len(steps) >= 2 and set(steps) <= ends and saved and saved <= ends
 
 
+class CtrlCAfter(BaseCallback):
+    """Send this process a SIGINT (a Ctrl-C: train_run then stops at the next resumable point) once past ``steps``."""
+
+    def __init__(self, steps: int) -> None:
+        super().__init__()
+        self.steps = steps
+        self.sent = False
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self.steps and not self.sent:
+            self.sent = True
+            os.kill(os.getpid(), signal.SIGINT)
+        return True
+
+
+def test_a_run_stopped_in_its_last_iteration_resumes_with_its_own_command(tmp_path):
+    # 330 steps in iterations of 40: the last iteration ends past 330, and a Ctrl-C in it
+    # checkpoints at that end. "--steps 330 is below the 360 steps trained" refused it before.
+    settings = dict(hyperparameters=dict(AROSAC_TINY, n_rollouts=2), steps=330, eval_freq=120, checkpoint_freq=120)
+    with pytest.raises(KeyboardInterrupt):
+        train_run(config(tmp_path / "r", "arosac", **settings), callbacks=[CtrlCAfter(325)], log=None)
+    stopped = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert stopped["status"] == "interrupted" and stopped["latest_checkpoint"] > 330
+    run = train_run(config(tmp_path / "r", "arosac", **settings), resume=True, log=None)
+    assert run["status"] == "finished" and run["num_timesteps"] == stopped["latest_checkpoint"]
+    train_run(config(tmp_path / "reference", "arosac", **settings), log=None)
+    assert eval_rows(tmp_path / "r") == eval_rows(tmp_path / "reference")
+    assert same_parameters(parameters(tmp_path / "r", "arosac"), parameters(tmp_path / "reference", "arosac"))
+    # Lowering --steps below what was trained is still refused.
+    with pytest.raises(KeyboardInterrupt):
+        train_run(config(tmp_path / "s", "arosac", **settings), callbacks=[CtrlCAfter(325)], log=None)
+    with pytest.raises(RunFolderError, match=r"below the .* steps the run has trained already"):
+        train_run(config(tmp_path / "s", "arosac", **{**settings, "steps": 200}), resume=True, log=None)
+
+
 def test_a_model_that_does_not_say_it_saves_all_its_state_resumes_with_a_warning(tmp_path, monkeypatch):
     from robust_options.algos.arosac import AROSAC
 

@@ -902,7 +902,9 @@ def _train_locked(
             raise RunFolderError(f"resume: the run in {out} was configured differently ({details})")
         checkpoint = latest_checkpoint(out)
         assert checkpoint is not None  # _prepare_folder checked
-        if config.steps < checkpoint[0]:
+        # An iteration-based algorithm (AROSAC, PAIRED) stopped in its last iteration checkpoints at
+        # that iteration's end, past the run's own --steps: resumed with its own command, it finishes.
+        if config.steps < checkpoint[0] and config.steps != previous.get("steps"):
             raise RunFolderError(
                 f"steps: {config.steps} is below the {checkpoint[0]} steps the run has trained already"
             )
