@@ -8,6 +8,7 @@ import numpy as np
 
 __all__ = [
     "ArgumentTypeError",
+    "check_finite_parameters",
     "check_saved_model",
     "discount",
     "entropy_coefficient",
@@ -275,3 +276,14 @@ def check_saved_model(path: Any, class_name: str) -> None:
         saved = class_name if policy_module.startswith("robust_options") and class_name != "SAC" else "SAC"
     if saved != class_name:
         raise ValueError(f"path: {shown} holds a {saved} model, not a {class_name} one; load it with {saved}.load")
+
+
+def check_finite_parameters(module: Any, path: Any) -> None:
+    """``ValueError`` naming ``path`` and the tensors if a loaded model's weights hold NaN or inf."""
+    import torch
+
+    tensors = module.state_dict().items()
+    broken = [name for name, tensor in tensors if tensor.is_floating_point() and not torch.isfinite(tensor).all()]
+    if broken:
+        shown = ", ".join(broken[:3]) + (", ..." if len(broken) > 3 else "")
+        raise ValueError(f"path: the model in {path} has non-finite weights ({shown}): it diverged before it was saved")

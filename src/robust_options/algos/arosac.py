@@ -75,6 +75,7 @@ from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
 from robust_options._validation import (
+    check_finite_parameters,
     check_saved_model,
     discount,
     entropy_coefficient,
@@ -934,7 +935,9 @@ class AROSAC(BaseAlgorithm):
     def load(cls, path: Any, env: GymEnv | None = None, device: th.device | str = "auto", **kwargs: Any):  # type: ignore[override]
         """SB3's ``load``, refusing a file saved by another algorithm (``DAGGER.load`` of an AROSAC file, say)."""
         check_saved_model(path, cls.__name__)
-        return super().load(path, env=env, device=device, **kwargs)
+        model = super().load(path, env=env, device=device, **kwargs)
+        check_finite_parameters(model.policy, path)
+        return model
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()

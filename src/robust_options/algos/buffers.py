@@ -40,6 +40,7 @@ __all__ = [
     "MultiTaskBatch",
     "MultiTaskReplayBuffer",
     "WrittenRowsPickle",
+    "check_finite",
     "restore_unwritten_rows",
     "without_unwritten_rows",
 ]
@@ -83,6 +84,25 @@ def restore_unwritten_rows(state: dict[str, Any], names: Sequence[str], size: in
             state[name] = {key: grown(array) for key, array in value.items()}
 
 
+def check_finite(value: Any, name: str) -> None:
+    """``ValueError`` naming ``name`` unless every number in ``value`` (an array or a dict of arrays) is finite.
+
+    Where data enters a replay buffer: one NaN there reaches every weight at the next update, and
+    training goes on silently until an action is NaN.
+    """
+    if isinstance(value, dict):
+        for key, item in value.items():
+            check_finite(item, f"{name}[{key!r}]")
+        return
+    array = np.asarray(value)
+    if array.dtype.kind in "fc" and not np.isfinite(array).all():
+        shown = array.ravel()[~np.isfinite(array.ravel())][:3].tolist()
+        raise ValueError(
+            f"{name}: the env gave a non-finite value ({', '.join(map(str, shown))}); a replay buffer takes "
+            "finite numbers only (check the env or its wrappers)"
+        )
+
+
 class WrittenRowsPickle:
     """Mixin for SB3 replay buffers (``ReplayBuffer``, ``DictReplayBuffer``): pickle only the rows written.
 
@@ -102,6 +122,13 @@ class WrittenRowsPickle:
 
     def _rows_written(self) -> int:
         return self.buffer_size if self.full else self.pos
+
+    def add(self, obs: Any, next_obs: Any, action: Any, reward: Any, done: Any, infos: Any) -> None:
+        """SB3's ``add``, refusing non-finite observations and rewards (:func:`check_finite`)."""
+        check_finite(obs, "obs")
+        check_finite(next_obs, "next_obs")
+        check_finite(reward, "reward")
+        super().add(obs, next_obs, action, reward, done, infos)  # type: ignore[misc]
 
     def __getstate__(self) -> dict[str, Any]:
         """The buffer's ``__dict__`` with its row arrays cut to the rows written."""
@@ -368,6 +395,13 @@ class MultiTaskReplayBuffer(WrittenRowsPickle, ReplayBuffer):
         action = np.asarray(action, dtype=np.float32).reshape(self.n_envs, self.action_dim)
         reward = np.asarray(reward, dtype=np.float32).reshape(self.n_envs)
         done = np.asarray(done, dtype=bool).reshape(self.n_envs)
+        check_finite(observation, "obs['observation']")
+        check_finite(next_observation, "next_obs['observation']")
+        check_finite(reward, "reward")
+        for info in infos:
+            for key in ("completion_observation", "candidate_observations"):
+                if key in info:
+                    check_finite(info[key], f"info[{key!r}]")
         valid_for = None
         if self.subtask_functions is not None:
             valid_for = ~np.stack(

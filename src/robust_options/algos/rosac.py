@@ -52,6 +52,7 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
 from robust_options._validation import (
+    check_finite_parameters,
     check_saved_model,
     discount,
     entropy_coefficient,
@@ -673,6 +674,14 @@ class ROSAC(OffPolicyAlgorithm):
         # One (keys, K) table and one copy to the host for all of them: per call, not per key.
         means = [stats[key][0] if len(stats[key]) == 1 else th.stack(stats[key]).mean(dim=0) for key in keys]
         table = th.stack([mean.float() for mean in means]).cpu().numpy()
+        if not np.isfinite(table).all():
+            # On the copy the logger makes anyway: found the update it happened, at no extra cost.
+            broken = sorted({key for key, row in zip(keys, table) if not np.isfinite(row).all()})
+            raise FloatingPointError(
+                f"ROSAC: non-finite training statistics ({', '.join(broken)}) at update {self._n_updates}, "
+                f"{self.num_timesteps} env steps: the networks diverged (lower learning_rate, or try the "
+                "stabilisers in docs/rosac.md); the last checkpoint is intact"
+            )
         for key, per_subtask in zip(keys, table):
             if key == "minimiser":  # shares over next subtasks: no mean over them
                 for name, value in zip(self.subtask_names, per_subtask.tolist()):
@@ -757,6 +766,8 @@ class ROSAC(OffPolicyAlgorithm):
             dtype=np.float32,
         )
         stored = np.asarray(reward, dtype=np.float32).reshape(-1)
+        if not np.isfinite(stored).all():
+            return  # the replay buffer refuses it, saying so (an infinite one matched any tolerance here)
         # np.allclose's test (equal infinities too), without its per-call overhead: once per env step.
         if recomputed.shape == stored.shape and bool(
             np.all((recomputed == stored) | (np.abs(recomputed - stored) <= 1e-5 + 1e-5 * np.abs(stored)))
@@ -870,6 +881,7 @@ class ROSAC(OffPolicyAlgorithm):
         """
         check_saved_model(path, cls.__name__)
         model = super().load(path, env=env, device=device, **kwargs)
+        check_finite_parameters(model.policy, path)
         if model.env is not None:
             model._read_env_structure(model.env)
             model.replay_buffer.successors = model.successors

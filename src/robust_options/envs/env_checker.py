@@ -9,6 +9,7 @@ library's algorithms read on top of it, on real rollouts:
   allowed mask equal to ``successors``, ``candidate_observations[next]`` equal to the observation
   returned after the jump, the observed subtask equal to the one the adversary chose;
 * :func:`check_time_limits`: truncation exactly when a per-subtask or per-episode limit is reached;
+* :func:`check_finite`: observations, rewards and candidate observations are finite;
 * :func:`check_determinism`: the same seed gives the same observations, rewards and subtasks;
 * :func:`check_subtask_functions`: where the env offers them, the relabelling functions agree
   with the env's own steps (reward, completion, jump, every candidate);
@@ -236,6 +237,18 @@ def check_time_limits(env: gym.Env, policy: Policy | None = None, seed: int = 0,
             in_subtask = in_episode = 0
 
 
+def check_finite(env: gym.Env, policy: Policy | None = None, seed: int = 0, steps: int = 300) -> None:
+    """Every observation, reward and candidate observation of a rollout is finite (NaN and inf are not data)."""
+    for i, step in enumerate(_rollout(env, policy, seed, steps)):
+        arrays: dict[str, Any] = {"observation": step.next_observation["observation"], "reward": step.reward}
+        for key in ("candidate_observations", "completion_observation"):
+            if key in step.info:
+                arrays[key] = step.info[key]
+        for name, value in arrays.items():
+            array = np.asarray(value, dtype=np.float64)
+            assert np.isfinite(array).all(), f"step {i}: the {name} is not finite ({array.ravel()[:8].tolist()})"
+
+
 def check_determinism(env: gym.Env, policy: Policy | None = None, seed: int = 0, steps: int = 300) -> None:
     """Two rollouts from the same seed (and a deterministic policy) give the same observations, rewards and subtasks."""
     first = _rollout(env, policy, seed, steps)
@@ -339,6 +352,7 @@ def check_multitask_env(env: gym.Env, policy: Policy | None = None, *, seed: int
             "pass a policy that completes subtasks"
         )
     check_time_limits(env, policy, seed, steps)
+    check_finite(env, policy, seed, min(steps, 300))
     check_determinism(env, policy, seed, min(steps, 300))
     check_subtask_functions(env, policy, seed, steps)
     check_naive_start(env, seed)
