@@ -924,3 +924,54 @@ def test_replay_buffers_round_trip_through_the_workers(tmp_path):
         save_to_pkl(tmp_path / "wrong.pkl", [1, 2])
         loaded.load_replay_buffer(tmp_path / "wrong.pkl")
     loaded.close()
+
+
+WORKERS_THEN_WAIT = """
+import sys, time
+import gymnasium as gym
+import robust_options
+from robust_options.algos import AROSAC
+model = AROSAC(gym.make("RobustRooms-v0"), backend="process", n_workers=2, seed=0, {options})
+model.learn(10**6, max_iterations=1)
+print(" ".join(str(pid) for executor in model._backend.executors for pid in executor._processes), flush=True)
+time.sleep(600)
+"""
+
+
+def test_process_workers_end_when_the_training_process_is_killed():
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    options = ", ".join(f"{key}={value!r}" for key, value in TINY.items() if key not in ("backend", "seed"))
+    src = str(Path(__file__).resolve().parents[1] / "src")
+    process = subprocess.Popen(
+        [sys.executable, "-c", WORKERS_THEN_WAIT.format(options=options)],
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": src},
+    )
+    try:
+        workers = [int(pid) for pid in process.stdout.readline().split()]
+        assert len(workers) == 2, workers
+        process.send_signal(signal.SIGKILL)  # no finalizer runs, no executor is shut down
+        process.wait(timeout=60)
+
+        def alive(pid: int) -> bool:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                return False
+            with open(f"/proc/{pid}/stat") as handle:  # a zombie is dead, waiting to be reaped
+                return handle.read().split(") ")[1][0] != "Z"
+
+        deadline = time.monotonic() + 30
+        while any(alive(pid) for pid in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        # Before: each stayed, about 300 MB, waiting on its call queue for ever.
+        assert not any(alive(pid) for pid in workers)
+    finally:
+        process.kill()

@@ -36,7 +36,10 @@ from __future__ import annotations
 import abc
 import contextlib
 import multiprocessing
+import os
 import random
+import threading
+import time
 import warnings
 import weakref
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -299,10 +302,30 @@ class SequentialBackend(Backend):
 _PROCESS_WORKER: SubtaskWorker | None = None
 
 
-def _initialise_process() -> None:
+def _initialise_process(parent: int | None = None) -> None:
     # Small networks on contended threads run many times slower than on one; one process, one thread.
     th.set_num_threads(1)
     import robust_options  # noqa: F401  (registers the envs for gym.make in this process)
+
+    if parent is not None:
+        threading.Thread(target=_exit_when_gone, args=(parent,), name="parent-watch", daemon=True).start()
+
+
+def _exit_when_gone(parent: int, every: float = 1.0) -> None:
+    """End this worker once the training process ``parent`` is gone, however it ended.
+
+    An idle worker waits on its call queue, whose writing end it holds itself (the queue is pickled
+    to it whole), so a parent killed with SIGKILL never closes it: without this the worker (about
+    300 MB) would wait for ever.
+    """
+    while True:
+        time.sleep(every)
+        try:
+            os.kill(parent, 0)  # signal 0: only asks whether the process exists
+        except ProcessLookupError:
+            os._exit(1)
+        except PermissionError:  # the pid was reused by another user's process: ours is gone
+            os._exit(1)
 
 
 def _process_start(*entry: Any) -> list[int]:
@@ -351,7 +374,10 @@ class ProcessBackend(Backend):
     def _start_workers(self, arguments: list[tuple[Any, ...]]) -> None:
         context = multiprocessing.get_context(self.start_method)
         self.executors = [
-            ProcessPoolExecutor(max_workers=1, mp_context=context, initializer=_initialise_process) for _ in arguments
+            ProcessPoolExecutor(
+                max_workers=1, mp_context=context, initializer=_initialise_process, initargs=(os.getpid(),)
+            )
+            for _ in arguments
         ]
         self._finalizer = weakref.finalize(self, _shutdown_executors, list(self.executors))
         try:
