@@ -280,6 +280,62 @@ def test_plot_groups_runs_by_algorithm(trained_runs, capsys, tmp_path):
     assert code == 2 and "must end in one of" in err
 
 
+def test_plot_and_evaluate_replace_a_file_only_when_asked(trained_runs, capsys, tmp_path):
+    figure, result = tmp_path / "mine.png", tmp_path / "mine.json"
+    figure.write_bytes(b"my figure")
+    result.write_text("my notes")
+    code, _, err = run_cli(["plot", str(trained_runs[0]), "--out", str(figure)], capsys)
+    assert code == 2 and "--out: " in err and "--overwrite" in err and figure.read_bytes() == b"my figure"
+    quick = ["--adversary", "random", "--length", "2", "--episodes", "2", "--no-progress"]
+    code, _, err = run_cli(["evaluate", str(trained_runs[0]), *quick, "--json", str(result)], capsys)
+    assert code == 2 and "--json: " in err and "--overwrite" in err and result.read_text() == "my notes"
+    assert run_cli(["plot", str(trained_runs[0]), "--out", str(figure), "--overwrite"], capsys)[0] == 0
+    assert figure.read_bytes().startswith(b"\x89PNG")
+    assert run_cli(["evaluate", str(trained_runs[0]), *quick, "--json", str(result), "--overwrite"], capsys)[0] == 0
+    assert json.loads(result.read_text())["n_episodes"] == 2
+
+
+def test_file_system_errors_are_one_line_naming_the_path(trained_runs, capsys, tmp_path, monkeypatch):
+    import errno
+    import importlib
+    import tempfile
+
+    evaluate_module = importlib.import_module("robust_options.eval.evaluate")  # the package exports the function
+
+    quick = ["--adversary", "random", "--length", "2", "--episodes", "2", "--no-progress"]
+
+    # A folder evaluate cannot write into is refused before the evaluation (which may take hours), not after.
+    def read_only(*args, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("evaluated although the result could not be written")
+
+    with monkeypatch.context() as patch:
+        patch.setattr(tempfile, "TemporaryFile", read_only)
+        patch.setattr(evaluate_module, "evaluate", must_not_run)
+        code, _, err = run_cli(["evaluate", str(trained_runs[0]), *quick, "--json", str(tmp_path / "r.json")], capsys)
+    assert code == 2 and f"--json: cannot write into {tmp_path} (Read-only file system)" in err
+
+    # Disk full while writing: one line with the path, exit 1, no traceback.
+    import robust_options._io as io_module
+
+    def disk_full(path, data):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    with monkeypatch.context() as patch:
+        patch.setattr(io_module, "write_json_atomic", disk_full)
+        code, _, err = run_cli(["evaluate", str(trained_runs[0]), *quick, "--json", str(tmp_path / "r.json")], capsys)
+    assert code == 1 and "Traceback" not in err
+    assert err.strip() == f"robust-options evaluate: error: No space left on device: {tmp_path / 'r.json'}"
+
+
+def test_a_sweep_manifest_that_is_not_one_is_refused(tmp_path, capsys):
+    (tmp_path / "sweep.json").write_text("[1, 2, 3]")
+    code, _, err = run_cli(["reproduce", "rooms", "--out", str(tmp_path), "--aggregate-only"], capsys)
+    assert code == 2 and "is not a sweep manifest" in err and "Traceback" not in err
+
+
 def test_algorithms_registered_at_run_time_are_accepted(monkeypatch, tmp_path, capsys):
     sac = ALGORITHMS["sac"]
     monkeypatch.setitem(

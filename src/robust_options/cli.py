@@ -251,6 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument(
         "--json", type=Path, default=None, help="result file (default DIR/evaluation_<adversary>.json)"
     )
+    evaluate.add_argument("--overwrite", action="store_true", help="replace an existing --json file")
     evaluate.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
     evaluate.set_defaults(handler=_evaluate, command_parser=evaluate)
 
@@ -262,6 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("runs", metavar="DIR", type=Path, nargs="+", help="run directories (or eval CSV files)")
     plot.add_argument("--out", type=Path, required=True, help="figure file: .png, .pdf or .svg")
     plot.add_argument("--title", default=None, help="figure title")
+    plot.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     plot.set_defaults(handler=_plot, command_parser=plot)
 
     reproduce = commands.add_parser(
@@ -337,6 +339,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130  # the shell's code for SIGINT; what was done is saved (see robust_options.runs)
+    except OSError as error:  # disk full, a read-only folder, a file-size limit: the path, not a traceback
+        where = f": {error.filename}" if error.filename else ""
+        print(f"robust-options {args.command}: error: {error.strerror or error}{where}", file=sys.stderr)
+        return 1
     return 2  # pragma: no cover - subparser.error exits
 
 
@@ -485,6 +491,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     out = args.json or args.run_dir / _evaluation_name(args.adversary, model_path, args.run_dir)
     if out.is_dir():
         raise UsageError(f"--json: {out} is a directory; name the result file, e.g. {out / 'evaluation.json'}")
+    if args.json is not None and out.exists() and not args.overwrite:
+        raise UsageError(f"--json: {out} exists; pass --overwrite to replace it")
+    _check_writable(out, "--json")  # before the evaluation, which may take hours, not after it
     model = _load_model(spec, model_path)
     length = args.length or default_task_length(env_id)
     adversary_kwargs = {
@@ -515,6 +524,21 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_writable(path: Path, option: str) -> None:
+    """``UsageError`` naming ``option`` unless a file can be created beside ``path`` (tried, not guessed:
+    permissions say nothing to root, nor of a read-only file system)."""
+    import tempfile
+
+    folder = path.parent
+    while not folder.exists():
+        folder = folder.parent
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as error:
+        raise UsageError(f"{option}: cannot write into {folder} ({error.strerror or error})") from None
+
+
 def _evaluation_name(adversary: str, model_path: Path, run_dir: Path) -> str:
     """``evaluation_<adversary>.json`` for the run's ``model.zip``; else the model's name is added."""
     if model_path.resolve() == (run_dir / "model.zip").resolve():
@@ -537,6 +561,9 @@ def _plot(args: argparse.Namespace) -> int:
             raise UsageError(f"DIR: {run_dir} has no eval.csv (was it trained with --eval-freq 0?)")
         label = _read_run(run_dir).get("algo", run_dir.name) if (run_dir / "run.json").is_file() else run_dir.name
         groups.setdefault(str(label), []).append(csv_path)
+    if args.out.exists() and not args.overwrite:
+        raise UsageError(f"--out: {args.out} exists; pass --overwrite to replace it")
+    _check_writable(args.out, "--out")
     try:
         out = plot_learning_curves(groups, args.out, title=args.title)
     except ValueError as error:

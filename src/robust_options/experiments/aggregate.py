@@ -34,6 +34,7 @@ import numpy as np
 
 from robust_options._io import write_report
 from robust_options.eval.plots import PAPER_PANELS, load_eval_csv, plot_learning_curves
+from robust_options.experiments.sweep import read_manifest
 
 __all__ = ["METRICS", "ROBUST_THRESHOLD", "aggregate", "metric_at", "read_curve", "robustness", "summarise"]
 
@@ -345,7 +346,7 @@ def aggregate(out: str | Path, *, budgets: Sequence[int] | None = None, figure: 
     manifest_path = out / "sweep.json"
     if not manifest_path.is_file():
         raise ValueError(f"out: {out} has no sweep.json (is it a directory written by 'robust-options reproduce'?)")
-    manifest = json.loads(manifest_path.read_text())
+    manifest = read_manifest(manifest_path)
     budgets = list(manifest.get("budgets") or []) if budgets is None else list(budgets)
     methods: dict[str, dict[str, Any]] = {}
     curves: dict[str, dict[int, Any]] = {}

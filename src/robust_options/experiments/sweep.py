@@ -318,6 +318,18 @@ def _write_json(path: Path, data: Any) -> None:
     os.replace(temporary, path)
 
 
+def read_manifest(path: Path) -> dict[str, Any]:
+    """A sweep's ``sweep.json``; ``ValueError`` naming it unless it is a manifest (an object with ``runs``)."""
+    try:
+        manifest = json.loads(path.read_text())
+    except ValueError as error:
+        raise ValueError(f"out: {path} is not readable JSON ({error})") from None
+    runs = manifest.get("runs") if isinstance(manifest, dict) else None
+    if not isinstance(runs, list) or not all(isinstance(run, dict) and "folder" in run for run in runs):
+        raise ValueError(f"out: {path} is not a sweep manifest (a JSON object whose 'runs' list the run folders)")
+    return manifest
+
+
 def write_manifest(spec: ExperimentSpec, runs: Sequence[PlannedRun], out: str | Path, **details: Any) -> Path:
     """Write ``out/sweep.json``: the spec, the runs (method, settings, label, seed, folder) and ``details``."""
     out = Path(out)
@@ -347,7 +359,7 @@ def write_manifest(spec: ExperimentSpec, runs: Sequence[PlannedRun], out: str | 
     # Runs of earlier sweeps into this directory (other --methods or --seeds) stay in the summary.
     path = out / MANIFEST
     folders = {entry["folder"] for entry in planned}
-    earlier = json.loads(path.read_text()).get("runs", []) if path.is_file() else []
+    earlier = read_manifest(path)["runs"] if path.is_file() else []
     kept = [entry for entry in earlier if entry["folder"] not in folders and (out / entry["folder"]).is_dir()]
     manifest["runs"] = kept + planned
     _write_json(path, manifest)
