@@ -732,5 +732,7 @@ def test_parallel_step_without_the_active_agents_action_is_a_clear_error():
         par.step({ADVERSARY: 0})
     with pytest.raises(TypeError, match="actions must be a dict"):
         par.step([1, 0])
+    with pytest.raises(ValueError, match=r"actions: \['adversry'\] are not agents of this game"):
+        par.step({OPTIONS: 1, "adversry": 0})  # a typo was ignored before
     par.step({OPTIONS: 1})  # the game is intact after the refusals
     assert par.unwrapped.agent_selection == ADVERSARY

@@ -352,6 +352,10 @@ def test_subtask_functions_broadcast_over_subtasks():
         ({"initial_state": (5.0, 5.0)}, "inside a wall"),
         ({"initial_state": (0.0, -4.0)}, "obstacle"),
         ({"initial_state": (np.nan, 0.0)}, "finite"),
+        # np.asarray(..., dtype=float) reads these as numbers: strings, bools and complex are not positions.
+        ({"initial_state": ("0.5", "-4.0")}, "must be a position"),
+        ({"initial_state": (True, False)}, "must be a position"),
+        ({"initial_state": (0.5 + 1j, -4.0)}, "must be a position"),
         ({"initial_state": (-5.5, 0.0), "initial_subtask": "left"}, "already completes"),
         ({"initial_subtask": "sideways"}, "unknown subtask"),
         ({"max_subtasks": 0}, "positive integer"),
@@ -368,7 +372,9 @@ def test_task_given_as_a_string_is_a_type_error():
         RoomsEnv().reset(options={"task": "left"})
 
 
-@pytest.mark.parametrize("action", [[np.nan, 0.0], [0.0, np.inf], [1.0, 2.0, 3.0]])
+@pytest.mark.parametrize(
+    "action", [[np.nan, 0.0], [0.0, np.inf], [1.0, 2.0, 3.0], ["0.5", "0.5"], [True, False], [0.5 + 1j, 0.0], "ab"]
+)
 def test_bad_actions_raise(action):
     env = RoomsEnv()
     env.reset(seed=0)

@@ -21,6 +21,7 @@ __all__ = [
     "positive_int",
     "probability",
     "real",
+    "real_array",
     "seed",
     "subtask_index",
     "target_entropy",
@@ -140,6 +141,16 @@ def real(value: Any, name: str, *, rule: str = "a number") -> float:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise _wrong_type(value, name, rule)
     return float(value)
+
+
+def real_array(value: Any) -> np.ndarray:
+    """``value`` as a float64 array if it holds real numbers (integers or floats; not bools, strings,
+    complex numbers or objects, which ``np.asarray(..., dtype=float)`` would turn into numbers); else
+    ``TypeError`` (the caller names the argument and its rule)."""
+    array = np.asarray(value)
+    if array.dtype.kind not in "iuf":
+        raise TypeError(f"not real numbers (dtype {array.dtype})")
+    return array.astype(np.float64)
 
 
 def finite_real(value: Any, name: str) -> float:

@@ -50,7 +50,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import logger, spaces
 
-from robust_options._validation import discount, finite_real, integer, positive_int, subtask_index
+from robust_options._validation import discount, finite_real, integer, positive_int, real_array, subtask_index
 from robust_options.envs.rendering import HumanWindow
 
 StateT = TypeVar("StateT")
@@ -701,7 +701,7 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
         space = self.action_space
         if isinstance(space, spaces.Box):
             try:
-                array = np.asarray(action, dtype=np.float64)
+                array = real_array(action)
             except (TypeError, ValueError):
                 raise ValueError(f"action must be numbers of shape {space.shape}, got {action!r}") from None
             if array.shape != space.shape:

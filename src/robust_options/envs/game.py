@@ -591,6 +591,9 @@ class TurnBasedParallelEnv(turn_based_aec_to_parallel_wrapper):
             raise RuntimeError("call reset() before step()")
         if not isinstance(actions, Mapping):
             raise TypeError(f"actions must be a dict mapping agents to actions, got {type(actions).__name__}")
+        unknown = sorted(str(agent) for agent in actions if agent not in self.possible_agents)
+        if unknown:
+            raise ValueError(f"actions: {unknown} are not agents of this game ({list(self.possible_agents)})")
         if self.agents:
             active = self.aec_env.agent_selection
             if active not in actions:

@@ -61,6 +61,7 @@ import numba
 import numpy as np
 from gymnasium import spaces
 
+from robust_options._validation import real_array
 from robust_options.envs.core import Adversary, MultiTaskEnv
 from robust_options.envs.rendering import Canvas
 
@@ -371,7 +372,7 @@ class RoomsEnv(MultiTaskEnv[np.ndarray]):
 
     def _check_initial_state(self, state: Any, subtask: int) -> np.ndarray:
         try:
-            position = np.asarray(state, dtype=np.float64)
+            position = real_array(state)
         except (TypeError, ValueError) as error:
             raise ValueError(f"initial_state must be a position (x, y), got {state!r}") from error
         if position.shape != (2,):

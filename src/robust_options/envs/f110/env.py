@@ -60,7 +60,7 @@ import numba
 import numpy as np
 from gymnasium import spaces
 
-from robust_options._validation import non_negative, non_negative_int, positive_int
+from robust_options._validation import non_negative, non_negative_int, positive_int, real_array
 from robust_options.envs.core import Adversary, MultiTaskEnv, parse_subtask
 from robust_options.envs.f110.dynamics import (
     CONSTANT_THROTTLE,
@@ -259,7 +259,7 @@ class F110Env(MultiTaskEnv[np.ndarray]):
     def _check_initial_state(self, state: Any, subtask: int) -> np.ndarray:
         name = self.subtasks[subtask]
         try:
-            values = np.asarray(state, dtype=np.float64)
+            values = real_array(state)
         except (TypeError, ValueError) as error:
             raise ValueError(f"initial_state must be (x, y, speed, heading), got {state!r}") from error
         if values.shape != (4,):
