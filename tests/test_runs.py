@@ -472,6 +472,18 @@ def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path, monkeypatc
     assert path.stat().st_mode & 0o777 == 0o666 & ~_umask()
 
 
+def test_renders_are_written_atomically_with_the_usual_permissions(tmp_path):
+    import numpy as np
+
+    from robust_options._io import is_temporary
+    from robust_options.eval.render import write_video
+
+    out = write_video(np.zeros((3, 8, 8, 3), dtype=np.uint8), tmp_path / "clip.gif")
+    assert out.stat().st_mode & 0o777 == 0o666 & ~_umask()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["clip.gif"]
+    assert is_temporary(".clip.gif.ab12cd34.tmp.gif") and is_temporary(".run.json.ab12cd34.tmp")
+
+
 def test_a_report_stem_with_dots_keeps_its_whole_name(tmp_path):
     (tmp_path / "lr0.json").write_text("another run's file\n")
     paths = write_report(tmp_path / "results" / "lr0.003", {"lr": 0.003}, "# lr 0.003")
@@ -683,3 +695,6 @@ def test_the_game_baselines_train_in_run_folders_and_resume_exactly(tmp_path, al
     assert eval_rows(tmp_path / "b") == eval_rows(tmp_path / "a")
     a, b = game_state(tmp_path / "a", algo), game_state(tmp_path / "b", algo)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    # Saved by path, atomically, with the usual permissions (they were -rw------- before).
+    get_algorithm(algo).load(str(tmp_path / "a" / "model.zip")).save(tmp_path / "direct.zip")
+    assert (tmp_path / "direct.zip").stat().st_mode & 0o777 == 0o666 & ~_umask()

@@ -17,7 +17,14 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["atomic_write", "is_temporary", "remove_temporaries", "save_model_atomic", "write_json_atomic"]
+__all__ = [
+    "atomic_path",
+    "atomic_write",
+    "is_temporary",
+    "remove_temporaries",
+    "save_model_atomic",
+    "write_json_atomic",
+]
 
 
 def _umask() -> int:
@@ -26,8 +33,9 @@ def _umask() -> int:
     return mask
 
 
-# The names atomic_write's temporary files get: ".<target>.<mkstemp's 8 characters>.tmp".
-_TEMPORARY = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp$")
+# The names the temporary files get: ".<target>.<mkstemp's 8 characters>.tmp" (atomic_path: and
+# the target's suffix).
+_TEMPORARY = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp(\.[A-Za-z0-9]+)?$")
 
 # mkstemp creates files readable by their owner only; a written file gets the usual permissions.
 _FILE_MODE = 0o666 & ~_umask()
@@ -51,12 +59,35 @@ def atomic_write(path: str | os.PathLike[str], mode: str = "w", **open_kwargs: A
             yield handle
             handle.flush()
             os.fsync(handle.fileno())
-        os.chmod(temporary, _FILE_MODE)
-        os.replace(temporary, target)
+        _publish(temporary, target)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(temporary)
         raise
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """A temporary file name beside ``path``, ending in its suffix, for writers that take a name
+    (imageio, matplotlib); on a clean exit the file is renamed over ``path``, as :func:`atomic_write`."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    suffix = f".tmp{target.suffix}"
+    descriptor, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix, dir=target.parent)
+    os.close(descriptor)
+    try:
+        yield Path(temporary)
+        _publish(temporary, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(temporary)
+        raise
+
+
+def _publish(temporary: str, target: Path) -> None:
+    """Give a written temporary file the usual permissions and rename it over ``target``."""
+    os.chmod(temporary, _FILE_MODE)
+    os.replace(temporary, target)
 
 
 def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:

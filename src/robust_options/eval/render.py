@@ -18,8 +18,6 @@ Files are written atomically and an existing file is only replaced with ``overwr
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +26,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from robust_options._io import atomic_path
 from robust_options._validation import positive, positive_int
 from robust_options.envs.core import (
     Adversary,
@@ -201,14 +200,8 @@ def _check_out(out: str | Path, formats: Sequence[str], overwrite: bool) -> Path
 
 
 def _atomic(out: Path, write: Callable[[Path], None]) -> Path:
-    handle, temporary = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=out.suffix, dir=out.parent)
-    os.close(handle)
-    try:
-        write(Path(temporary))
-        os.replace(temporary, out)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    with atomic_path(out) as temporary:
+        write(temporary)
     return out
 
 

@@ -34,6 +34,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from robust_options._io import write_json_atomic
 from robust_options._validation import MAX_SEEDS, MAX_STEPS, positive, positive_int
 from robust_options.experiments.spec import SETTINGS, ExperimentSpec, MethodSpec
 
@@ -312,12 +313,6 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _write_json(path: Path, data: Any) -> None:
-    temporary = path.with_name(f".{path.name}.tmp")
-    temporary.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(temporary, path)
-
-
 def read_manifest(path: Path) -> dict[str, Any]:
     """A sweep's ``sweep.json``; ``ValueError`` naming it unless it is a manifest (an object with ``runs``)."""
     try:
@@ -362,7 +357,7 @@ def write_manifest(spec: ExperimentSpec, runs: Sequence[PlannedRun], out: str | 
     earlier = read_manifest(path)["runs"] if path.is_file() else []
     kept = [entry for entry in earlier if entry["folder"] not in folders and (out / entry["folder"]).is_dir()]
     manifest["runs"] = kept + planned
-    _write_json(path, manifest)
+    write_json_atomic(path, manifest)
     return path
 
 
@@ -439,7 +434,7 @@ def _run_processes(runs: Sequence[PlannedRun], out: Path, workers: int, result: 
                 run = queue.pop(0)
                 cpus = min(run.cpus, workers)
                 config_path = logs / f"{run.key}_seed{run.seed}.json"
-                _write_json(config_path, run.config)
+                write_json_atomic(config_path, run.config)
                 log_path = logs / f"{run.key}_seed{run.seed}.log"
                 environment = dict(os.environ, OMP_NUM_THREADS=str(cpus), MKL_NUM_THREADS=str(cpus))
                 with log_path.open("a") as log:

@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import abc
 import io
-import os
 import pathlib
-import tempfile
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 import numpy as np
 import torch as th
@@ -21,6 +19,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, Conve
 from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
 from stable_baselines3.common.utils import configure_logger, set_random_seed
 
+from robust_options._io import atomic_write
 from robust_options._validation import positive_int
 from robust_options._validation import seed as seed_check
 
@@ -155,15 +154,8 @@ class GameAlgorithm(abc.ABC):
         path = pathlib.Path(path)
         if path.suffix != ".zip":
             path = path.with_name(path.name + ".zip")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(handle, "wb") as file:
-                save_to_zip_file(file, data=data, params=params)
-            os.replace(temporary, path)
-        except BaseException:
-            pathlib.Path(temporary).unlink(missing_ok=True)
-            raise
+        with atomic_write(path, "wb") as file:
+            save_to_zip_file(cast(io.BufferedIOBase, file), data=data, params=params)
 
     @classmethod
     def load(
