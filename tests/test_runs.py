@@ -611,6 +611,23 @@ class CtrlCAfter(BaseCallback):
         return True
 
 
+def test_a_ctrl_c_after_training_ended_lets_the_run_finish(tmp_path, monkeypatch):
+    import robust_options.runs as runs_module
+
+    real_save = runs_module.save_model_atomic
+
+    def save_after_a_ctrl_c(model, path):
+        if path.name == "model.zip":  # the final save, after learn returned
+            os.kill(os.getpid(), signal.SIGINT)
+        real_save(model, path)
+
+    monkeypatch.setattr(runs_module, "save_model_atomic", save_after_a_ctrl_c)
+    lines: list[str] = []
+    run = train_run(config(tmp_path / "run", steps=100), log=lines.append)  # no KeyboardInterrupt (was exit 130)
+    assert run["status"] == "finished" and run_status(tmp_path / "run") == "finished"
+    assert any("after training had ended" in line for line in lines)
+
+
 def test_a_run_stopped_in_its_last_iteration_resumes_with_its_own_command(tmp_path):
     # 330 steps in iterations of 40: the last iteration ends past 330, and a Ctrl-C in it
     # checkpoints at that end. "--steps 330 is below the 360 steps trained" refused it before.

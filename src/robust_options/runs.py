@@ -1029,19 +1029,25 @@ def _train_locked(
         env.close()
         if model.get_env() is not None:
             model.get_env().close()
-    save_model_atomic(model, out / "model.zip")
-    run.update(
-        status="finished",
-        num_timesteps=int(model.num_timesteps),
-        wall_time_s=round(saver.elapsed_before + time.perf_counter() - started, 3),
-        finished=_now(),
-    )
-    if eval_callback is not None and eval_callback.rows:
-        run["final_evaluation"] = jsonable(eval_callback.rows[-1])
-    best = None if eval_callback is None else eval_callback.best
-    if best is not None:
-        run["best_model"] = {key: best[key] for key in ("timesteps", "score", "adversary", "selection_seed")}
-    write_json_atomic(out / "run.json", run)
+    # Training is over: a Ctrl-C from here waits for the run to be recorded finished (exit 0), so
+    # it never leaves a finished training saying "running" (which a resume would train again).
+    stop.requested = False
+    with stop.handling_sigint():
+        save_model_atomic(model, out / "model.zip")
+        run.update(
+            status="finished",
+            num_timesteps=int(model.num_timesteps),
+            wall_time_s=round(saver.elapsed_before + time.perf_counter() - started, 3),
+            finished=_now(),
+        )
+        if eval_callback is not None and eval_callback.rows:
+            run["final_evaluation"] = jsonable(eval_callback.rows[-1])
+        best = None if eval_callback is None else eval_callback.best
+        if best is not None:
+            run["best_model"] = {key: best[key] for key in ("timesteps", "score", "adversary", "selection_seed")}
+        write_json_atomic(out / "run.json", run)
+    if stop.requested:
+        say("Ctrl-C came after training had ended: the run is finished and saved")
     say(f"trained {spec.name} on {env_id} for {model.num_timesteps} steps in {run['wall_time_s']:.1f} s")
     if best is not None:
         assert eval_callback is not None
