@@ -188,7 +188,12 @@ def test_cli_errors_name_the_argument(run_dir, saved, tmp_path, capsys, monkeypa
     monkeypatch.chdir(tmp_path)
     (tmp_path / "bad.zip").write_text("not a zip")
     (tmp_path / "a_file").write_text("x")
+    with zipfile.ZipFile(run_dir / "model.zip") as whole, zipfile.ZipFile(tmp_path / "cut.zip", "w") as cut:
+        for name in whole.namelist():
+            if name != "actor.optimizer.pth":
+                cut.writestr(name, whole.read(name))
     cases = [
+        (["evaluate", str(run_dir), "--model", "cut.zip"], "it lacks the entry 'policy.optimizer' (the file is"),
         (["evaluate", str(run_dir), "--model", "bad.zip"], "--model: could not load bad.zip as a sac model"),
         (["evaluate", str(run_dir), "--model", str(saved / "rosac.zip")], "holds a ROSAC model, not a SAC one"),
         (["evaluate", str(run_dir), "--json", str(tmp_path)], "--json: "),
@@ -200,6 +205,7 @@ def test_cli_errors_name_the_argument(run_dir, saved, tmp_path, capsys, monkeypa
     for argv, message in cases:
         code, _, err = run_cli([*argv, "--no-progress"], capsys)
         assert code == 2 and message in err and "Traceback" not in err, (argv, err)
-    assert "learning_rate" in run_cli(cases[4][0], capsys)[2]
-    assert "robust_options.algos.tabular" in run_cli(cases[3][0], capsys)[2]  # what to use instead
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "bad.zip"]  # the refused trains wrote nothing
+    assert "learning_rate" in run_cli(cases[5][0], capsys)[2]
+    assert "robust_options.algos.tabular" in run_cli(cases[4][0], capsys)[2]  # what to use instead
+    # The refused trains wrote nothing.
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "bad.zip", "cut.zip"]

@@ -452,6 +452,8 @@ def _load_model(spec: Any, model_path: Path) -> Any:
         return spec.load(str(model_path))
     except Exception as error:  # SB3 and pickle raise many types for a file that is not a model
         detail = str(error).removeprefix("path: ")
+        if isinstance(error, KeyError):  # SB3 indexing an entry the zip lacks: 'policy.optimizer'
+            detail = f"it lacks the entry {detail} (the file is incomplete or damaged)"
         raise UsageError(f"--model: could not load {model_path} as a {spec.name} model: {detail}") from None
 
 
