@@ -191,6 +191,27 @@ def test_ctrl_c_saves_marks_the_run_interrupted_exits_130_and_resumes_exactly(tm
     assert same_parameters(parameters(out, "sac"), parameters(reference, "sac"))
 
 
+def test_train_out_dir_resume_alone_continues_the_run_as_its_run_json_says(tmp_path, capsys):
+    from cli_runner import run_cli
+
+    folder = tmp_path / "run"
+    settings = dict(steps=200, eval_adversaries=["random", "mcts"], mcts_simulations=8)
+    with pytest.raises(KeyboardInterrupt):
+        train_run(config(folder, **settings), callbacks=[InterruptAt(157)], log=None)
+    # A differing option is named by its flag, not as a dict dump.
+    code, _, err = run_cli(["train", "--out", str(folder), "--resume", "--mcts-parallel", "4", "--no-progress"], capsys)
+    assert code == 2 and "--mcts-parallel: the run's 1, asked 4" in err and "Traceback" not in err
+    code, _, err = run_cli(["train", "--out", str(folder), "--resume", "--set", "batch_size=8"], capsys)
+    assert code == 2 and "--set batch_size: the run's 16, asked 8" in err
+    code, _, err = run_cli(["train", "--out", str(folder), "--resume", "--no-progress", "--threads", "1"], capsys)
+    assert code == 0, err
+    train_run(config(tmp_path / "reference", **settings), log=None)
+    assert eval_rows(folder) == eval_rows(tmp_path / "reference")
+    assert same_parameters(parameters(folder, "sac"), parameters(tmp_path / "reference", "sac"))
+    code, _, err = run_cli(["train", "rooms", "--no-progress"], capsys)
+    assert code == 2 and "--algo, --steps: required (or continue a run with --out DIR --resume)" in err
+
+
 # ---------------------------------------------------------------------------------- items 2, 3: folders
 def fake_run(folder: Path, status: str = "running") -> None:
     """A run folder as an interrupted run leaves it (run.json says running; no process holds the lock)."""

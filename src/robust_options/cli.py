@@ -123,16 +123,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="train an algorithm on an environment",
         description="Train an algorithm, evaluating it periodically against adversaries (written to DIR/eval.csv).",
     )
-    train.add_argument("env", metavar="ENV", help=f"environment: {', '.join(SHORT_ENV_NAMES)} or a full Gymnasium id")
+    train.add_argument(
+        "env",
+        metavar="ENV",
+        nargs="?",
+        help=f"environment: {', '.join(SHORT_ENV_NAMES)} or a full Gymnasium id (with --resume: the run's)",
+    )
     train.add_argument(
         "--algo",
-        required=True,
         type=str.lower,
         choices=sorted(algorithms),
         metavar="ALGO",
         help=f"algorithm, one of: {', '.join(sorted(algorithms))}",
     )
-    train.add_argument("--steps", type=_positive_int, required=True, help="environment steps to train for")
+    train.add_argument(
+        "--steps", type=_positive_int, default=None, help="environment steps to train for (with --resume: the run's)"
+    )
     train.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     train.add_argument("--out", type=Path, default=None, help="run directory (default runs/<env>_<algo>_s<seed>)")
     train.add_argument(
@@ -201,7 +207,9 @@ def build_parser() -> argparse.ArgumentParser:
     resume = train.add_mutually_exclusive_group()
     resume.add_argument("--overwrite", action="store_true", help="clear the run directory and start again")
     resume.add_argument(
-        "--resume", action="store_true", help="continue the interrupted run in the directory from its latest checkpoint"
+        "--resume",
+        action="store_true",
+        help="continue the interrupted run in --out from its latest checkpoint; options not given are the run's",
     )
     train.set_defaults(handler=_train, command_parser=train)
 
@@ -378,9 +386,69 @@ _FIELD_OPTIONS = {
 }
 
 
+# Settings a resume compares (RunFolderError.differences) -> the options that set them.
+_RESUME_OPTIONS = {
+    "env_id": "ENV",
+    "env_kwargs": "--env-set",
+    "algo": "--algo",
+    "seed": "--seed",
+    "hyperparameters": "--set",
+    "eval.freq": "--eval-freq",
+    "eval.episodes": "--eval-episodes",
+    "eval.length": "--eval-length",
+    "eval.adversaries": "--eval-adversaries",
+    "eval.seed": "--eval-seed",
+    "eval.adversary_kwargs.mcts.n_simulations": "--mcts-simulations",
+    "eval.adversary_kwargs.mcts.n_parallel": "--mcts-parallel",
+    "checkpoint_freq": "--checkpoint-freq",
+}
+
+
+def _given(args: argparse.Namespace, *options: str) -> bool:
+    """Whether the command line names any of ``options`` (``--opt`` or ``--opt=value``)."""
+    return any(token == option or token.startswith(option + "=") for token in args.argv for option in options)
+
+
+def _resume_defaults(args: argparse.Namespace) -> None:
+    """``train --out DIR --resume``: every option the command line does not give is the run's (its ``run.json``)."""
+    if args.out is None:
+        raise UsageError("--resume: name the run folder with --out DIR")
+    run = _read_run(args.out)
+    evaluation = run.get("eval") or {}
+    mcts = (evaluation.get("adversary_kwargs") or {}).get("mcts") or {}
+    recorded = {
+        ("env", None): run.get("env") or run.get("env_id"),
+        ("algo", "--algo"): run.get("algo"),
+        ("steps", "--steps"): run.get("steps"),
+        ("seed", "--seed"): run.get("seed"),
+        ("eval_freq", "--eval-freq"): evaluation.get("freq"),
+        ("eval_episodes", "--eval-episodes"): evaluation.get("episodes"),
+        ("eval_length", "--eval-length"): evaluation.get("length"),
+        ("eval_adversaries", "--eval-adversaries"): evaluation.get("adversaries"),
+        ("eval_seed", "--eval-seed"): evaluation.get("seed"),
+        ("mcts_simulations", "--mcts-simulations"): mcts.get("n_simulations"),
+        ("mcts_parallel", "--mcts-parallel"): mcts.get("n_parallel"),
+        ("checkpoint_freq", "--checkpoint-freq"): run.get("checkpoint_freq"),
+        ("threads", "--threads"): run.get("torch_threads"),
+    }
+    for (dest, option), value in recorded.items():
+        given = args.env is not None if option is None else _given(args, option)
+        if not given and value is not None:
+            setattr(args, dest, value)
+    # The run's hyperparameters (recorded with the defaults they resolved to) and env kwargs, with
+    # any --set / --env-set given on top: only what is given can differ.
+    args.overrides = [*(run.get("hyperparameters") or {}).items(), *args.overrides]
+    args.env_kwargs = [*(run.get("env_kwargs") or {}).items(), *args.env_kwargs]
+
+
 def _train(args: argparse.Namespace) -> int:
     from robust_options.runs import train_run
 
+    if args.resume:
+        _resume_defaults(args)
+    missing = [name for name, value in (("ENV", args.env), ("--algo", args.algo), ("--steps", args.steps)) if not value]
+    if missing:
+        raise UsageError(f"{', '.join(missing)}: required (or continue a run with --out DIR --resume)")
     config = RunConfig(
         env=args.env,
         algo=args.algo,
@@ -405,13 +473,33 @@ def _train(args: argparse.Namespace) -> int:
     )
     try:
         train_run(config, resume=args.resume, overwrite=args.overwrite)
-    except (RunConfigError, RunFolderError) as error:
+    except RunFolderError as error:
+        if error.differences:
+            raise UsageError(f"--resume: the run in {config.run_dir} was set differently: {_named(error)}") from None
+        message = str(error)
+        field, sep, rest = message.partition(": ")
+        if sep and field in _FIELD_OPTIONS:
+            message = f"{_FIELD_OPTIONS[field]}: {rest}"
+        raise UsageError(message) from None
+    except RunConfigError as error:
         message = str(error)
         field, sep, rest = message.partition(": ")
         if sep and field in _FIELD_OPTIONS:
             message = f"{_FIELD_OPTIONS[field]}: {rest}"
         raise UsageError(message) from None
     return 0
+
+
+def _named(error: Any) -> str:
+    """A resume's differing settings by the options that set them (``--mcts-parallel: the run's 1, asked 4``)."""
+    parts = []
+    for key, before, after in error.differences:
+        option = _RESUME_OPTIONS.get(key)
+        if option is None and key.startswith(("hyperparameters.", "env_kwargs.")):
+            prefix, _, name = key.partition(".")
+            option = f"{_RESUME_OPTIONS[prefix]} {name}"
+        parts.append(f"{option or key}: the run's {before!r}, asked {after!r}")
+    return "; ".join(parts) + " (leave out an option to keep the run's)"
 
 
 def _read_run(run_dir: Path) -> dict[str, Any]:

@@ -100,7 +100,23 @@ class RunConfigError(ValueError):
 
 
 class RunFolderError(ValueError):
-    """The run folder refuses the request (it holds another run, nothing to resume, ...); nothing was changed."""
+    """The run folder refuses the request (it holds another run, nothing to resume, ...); nothing was changed.
+
+    ``differences``: for a resume asked with another configuration, ``(key, run's, asked)`` for each
+    differing setting, ``key`` dotted into nested records (``eval.adversary_kwargs.mcts.n_parallel``).
+    """
+
+    def __init__(self, message: str, differences: Sequence[tuple[str, Any, Any]] = ()) -> None:
+        super().__init__(message)
+        self.differences = list(differences)
+
+
+def _differences(before: Any, after: Any, key: str) -> list[tuple[str, Any, Any]]:
+    """The settings where two records differ, dotted down to the differing leaves."""
+    if isinstance(before, dict) and isinstance(after, dict):
+        keys = list(dict.fromkeys([*before, *after]))
+        return [item for name in keys for item in _differences(before.get(name), after.get(name), f"{key}.{name}")]
+    return [] if before == after else [(key, before, after)]
 
 
 @dataclass
@@ -896,10 +912,12 @@ def _train_locked(
     run = _record(config, env_id, spec.name, hyperparameters)
     checkpoint = None
     if resume:
-        changed = [key for key in _RESUME_KEYS if jsonable(previous.get(key)) != run[key]]
-        if changed:
-            details = "; ".join(f"{key}: run {previous.get(key)!r}, asked {run[key]!r}" for key in changed)
-            raise RunFolderError(f"resume: the run in {out} was configured differently ({details})")
+        differences = [
+            item for key in _RESUME_KEYS for item in _differences(jsonable(previous.get(key)), run[key], key)
+        ]
+        if differences:
+            details = "; ".join(f"{key}: run {before!r}, asked {after!r}" for key, before, after in differences)
+            raise RunFolderError(f"resume: the run in {out} was configured differently ({details})", differences)
         checkpoint = latest_checkpoint(out)
         assert checkpoint is not None  # _prepare_folder checked
         # An iteration-based algorithm (AROSAC, PAIRED) stopped in its last iteration checkpoints at
@@ -1023,7 +1041,7 @@ def _train_locked(
         )
         write_json_atomic(out / "run.json", run)
         say(f"interrupted at {model.num_timesteps} steps; model saved to {out / 'model.zip'}")
-        say(f"continue with: robust-options train ... --out {out} --resume")
+        say(f"continue with: robust-options train --out {out} --resume")
         raise
     finally:
         env.close()
