@@ -336,6 +336,15 @@ def test_a_sweep_manifest_that_is_not_one_is_refused(tmp_path, capsys):
     assert code == 2 and "is not a sweep manifest" in err and "Traceback" not in err
 
 
+def test_a_model_file_given_as_the_run_folder_and_a_wrong_suffix_are_named_first(trained_runs, capsys, tmp_path):
+    model = trained_runs[0] / "model.zip"
+    code, _, err = run_cli(["evaluate", str(model), "--no-progress"], capsys)
+    assert code == 2 and f"is a model file; give its run folder and the model: DIR {trained_runs[0]} --model" in err
+    (tmp_path / "clip_paths.png").write_bytes(b"mine")  # exists, and the video name is wrong: the name comes first
+    code, _, err = run_cli(["render", str(trained_runs[0]), "--out", str(tmp_path / "clip.png")], capsys)
+    assert code == 2 and "--out: 'clip.png' must end in one of .gif, .mp4" in err
+
+
 def test_algorithms_registered_at_run_time_are_accepted(monkeypatch, tmp_path, capsys):
     sac = ALGORITHMS["sac"]
     monkeypatch.setitem(

@@ -243,6 +243,7 @@ def test_a_folder_holding_an_interrupted_run_is_refused_unchanged_through_the_cl
     done = subprocess.run([*base, *quick, "--overwrite"], capture_output=True, text=True, env=cli_env(), timeout=120)
     assert done.returncode == 0, done.stderr
     assert "learning_starts=50 >= steps=40" in done.stderr  # issue 17: a run that would make no update says so
+    assert "warning: learning_starts=50" in done.stderr and "runs.py" not in done.stderr  # advice, not a source line
     assert sorted(p.name for p in folder.iterdir() if not p.name.startswith(".")) == ["logs", "model.zip", "run.json"]
     run = json.loads((folder / "run.json").read_text())
     assert run["algo"] == "sac" and run["status"] == "finished"

@@ -24,6 +24,7 @@ import argparse
 import ast
 import json
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -341,7 +342,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(arguments)
     args.argv = arguments
     try:
-        return int(args.handler(args) or 0)
+        with warnings.catch_warnings():
+            # A warning is a line of advice to the user, not a source file and line of ours.
+            warnings.showwarning = _show_warning
+            return int(args.handler(args) or 0)
     except UsageError as error:
         args.command_parser.error(str(error))
     except KeyboardInterrupt:
@@ -352,6 +356,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"robust-options {args.command}: error: {error.strerror or error}{where}", file=sys.stderr)
         return 1
     return 2  # pragma: no cover - subparser.error exits
+
+
+def _show_warning(message: Warning | str, category: type[Warning], *args: Any, **kwargs: Any) -> None:
+    print(f"warning: {message}", file=sys.stderr)
 
 
 # ---------------------------------------------------------------------------------- commands
@@ -503,6 +511,10 @@ def _named(error: Any) -> str:
 
 
 def _read_run(run_dir: Path) -> dict[str, Any]:
+    if run_dir.is_file() and run_dir.suffix == ".zip":
+        raise UsageError(
+            f"DIR: {run_dir} is a model file; give its run folder and the model: DIR {run_dir.parent} --model {run_dir}"
+        )
     path = run_dir / "run.json"
     if not path.is_file():
         raise UsageError(f"DIR: {run_dir} has no run.json (is it a directory written by 'robust-options train'?)")
@@ -694,11 +706,15 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 def _render(args: argparse.Namespace) -> int:
     from robust_options.eval.evaluate import default_task_length, evaluate
-    from robust_options.eval.render import plot_option_paths, record_rollout, write_video
+    from robust_options.eval.render import STILL_FORMATS, VIDEO_FORMATS, plot_option_paths, record_rollout, write_video
 
     run, spec, env_id, model_path = _run_model(args)
     env_kwargs = run.get("env_kwargs") or {}
     still = args.still or args.out.with_name(f"{args.out.stem}_paths.png")
+    # What the names must be before whether they exist: a wrong suffix is the first thing to hear.
+    for path, flag, formats in ((args.out, "--out", VIDEO_FORMATS), (still, "--still", STILL_FORMATS)):
+        if path.suffix.lower() not in formats:
+            raise UsageError(f"{flag}: {path.name!r} must end in one of {', '.join(formats)}")
     for path, flag in ((args.out, "--out"), (still, "--still")):
         if path.exists() and not args.overwrite:
             raise UsageError(f"{flag}: {path} exists (pass --overwrite to replace it)")

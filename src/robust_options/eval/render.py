@@ -37,10 +37,10 @@ from robust_options.envs.core import (
     parse_task,
 )
 
-__all__ = ["VIDEO_FORMATS", "Rollout", "plot_option_paths", "record_rollout", "write_video"]
+__all__ = ["STILL_FORMATS", "VIDEO_FORMATS", "Rollout", "plot_option_paths", "record_rollout", "write_video"]
 
 VIDEO_FORMATS = (".gif", ".mp4")
-_STILL_FORMATS = (".png", ".pdf", ".svg")
+STILL_FORMATS = (".png", ".pdf", ".svg")
 
 
 @dataclass
@@ -235,7 +235,7 @@ def plot_option_paths(
     """Draw one panel per subtask of ``rollout``: the env's frame at its end, with its option's path."""
     from matplotlib.figure import Figure
 
-    out = _check_out(out, _STILL_FORMATS, overwrite)
+    out = _check_out(out, STILL_FORMATS, overwrite)
     panels = rollout.subtask_frames
     if not panels:
         raise ValueError("rollout has no subtask frames (record it with record_rollout)")
