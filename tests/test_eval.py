@@ -143,6 +143,12 @@ def test_exhaustive_finds_the_exact_worst_case_of_the_trap():
     assert result.failures_by_position == [0, 2, 0, 0, 0]
     assert result.failures_by_kind == {"crash": 2, "timeout": 0}
     assert result.search["mean_task_success_rate"] == pytest.approx(63 / 243)
+    # The table says whose episodes the headline counts are: the worst task's 2, of 486 run.
+    table = dict(result.summary())
+    assert table["episodes (on the worst task)"] == "2" and table["failures by subtask (on the worst task)"] == (
+        "left: 2, right: 0, up: 0"
+    )
+    assert table["env steps"].endswith("(486 episodes in all)")
     z2 = 1.959964**2
     assert result.success_interval == pytest.approx((0.0, z2 / (2 + z2)))  # Wilson's closed form for 0 of 2
 

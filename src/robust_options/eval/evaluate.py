@@ -42,6 +42,7 @@ from gymnasium import spaces
 from tqdm import TqdmExperimentalWarning
 from tqdm.rich import tqdm
 
+from robust_options._io import atomic_write
 from robust_options._validation import non_negative_int, positive_int
 from robust_options.envs.core import Adversary, FixedTaskAdversary, get_multitask_env
 from robust_options.envs.registry import EnvTable, get_env_info
@@ -143,17 +144,21 @@ class EvaluationResult:
         """The result as a JSON string, also written to ``path`` if given."""
         text = json.dumps(self.to_dict(), indent=2)
         if path is not None:
-            Path(path).write_text(text + "\n")
+            with atomic_write(path) as handle:
+                handle.write(text + "\n")
         return text
 
     def summary(self) -> list[tuple[str, str]]:
         """``(label, value)`` rows for a table."""
         low, high = self.success_interval
+        # MCTS and exhaustive: the headline figures (episodes, success, failures) are the worst
+        # task's; the env steps count every episode run, the search's included.
+        of = "" if self.worst_task is None else " (on the worst task)"
         rows = [
             ("adversary", self.adversary),
             ("env", str(self.env_id)),
             ("task length", str(self.length)),
-            ("episodes", str(self.n_episodes)),
+            (f"episodes{of}", str(self.n_episodes)),
             ("P(complete task)", f"{self.success_rate:.3f}  [95% CI {low:.3f}, {high:.3f}]"),
             ("mean subtasks completed", f"{self.mean_subtasks_completed:.3f}"),
         ]
@@ -163,9 +168,9 @@ class EvaluationResult:
         if self.task_success_rates is not None:
             rows.append(("tasks evaluated", str(len(self.task_success_rates))))
         failures = ", ".join(f"{name}: {count}" for name, count in self.failures_by_subtask.items())
-        rows.append(("failures by subtask", failures))
-        rows.append(("failures by kind", ", ".join(f"{k}: {v}" for k, v in self.failures_by_kind.items())))
-        rows.append(("env steps", f"{self.env_steps} ({self.episodes_run} episodes)"))
+        rows.append((f"failures by subtask{of}", failures))
+        rows.append((f"failures by kind{of}", ", ".join(f"{k}: {v}" for k, v in self.failures_by_kind.items())))
+        rows.append(("env steps", f"{self.env_steps} ({self.episodes_run} episodes in all)"))
         rows.append(("wall time", f"{self.wall_time_s:.2f} s ({self.env_steps_per_second:,.0f} steps/s)"))
         return rows
 
