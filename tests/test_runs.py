@@ -660,7 +660,10 @@ def test_a_run_stopped_in_its_last_iteration_resumes_with_its_own_command(tmp_pa
     assert stopped["status"] == "interrupted" and stopped["latest_checkpoint"] > 330
     run = train_run(config(tmp_path / "r", "arosac", **settings), resume=True, log=None)
     assert run["status"] == "finished" and run["num_timesteps"] == stopped["latest_checkpoint"]
-    train_run(config(tmp_path / "reference", "arosac", **settings), log=None)
+    lines: list[str] = []
+    reference = train_run(config(tmp_path / "reference", "arosac", **settings), log=lines.append)
+    past = reference["num_timesteps"] - 330
+    assert f"arosac trained {reference['num_timesteps']} env steps, {past} past --steps 330" in "\n".join(lines)
     assert eval_rows(tmp_path / "r") == eval_rows(tmp_path / "reference")
     assert same_parameters(parameters(tmp_path / "r", "arosac"), parameters(tmp_path / "reference", "arosac"))
     # Lowering --steps below what was trained is still refused.

@@ -1066,6 +1066,12 @@ def _train_locked(
         write_json_atomic(out / "run.json", run)
     if stop.requested:
         say("Ctrl-C came after training had ended: the run is finished and saved")
+    if model.num_timesteps > config.steps:
+        # AROSAC and its baselines, PAIRED: a learn call ends at an iteration's end, not mid-iteration.
+        say(
+            f"{spec.name} trained {model.num_timesteps} env steps, {model.num_timesteps - config.steps} past "
+            f"--steps {config.steps}: it stops at the end of an iteration"
+        )
     say(f"trained {spec.name} on {env_id} for {model.num_timesteps} steps in {run['wall_time_s']:.1f} s")
     if best is not None:
         assert eval_callback is not None
