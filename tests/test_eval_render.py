@@ -135,3 +135,20 @@ def test_gymnasiums_human_rendering_shows_the_rgb_array_frames(monkeypatch):
     assert env.render_mode == "human" and env.window is not None
     env.close()
     assert "human" in gym.make(ENV_ID).metadata["render_modes"]  # make(..., render_mode="human") keeps the env's window
+
+
+@pytest.mark.parametrize("env_id", ["RobustRooms-v0", "RobustGridRooms-v0"])
+def test_gymnasium_s_record_video_records_the_envs(env_id, tmp_path):
+    pytest.importorskip("moviepy", reason="RecordVideo needs moviepy: pip install robust-options[video]")
+    env = gym.wrappers.RecordVideo(
+        gym.make(env_id, render_mode="rgb_array"), str(tmp_path), episode_trigger=lambda _: True, disable_logger=True
+    )
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    for _ in range(20):
+        *_, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:
+            break
+    env.close()
+    videos = list(tmp_path.glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 1000
