@@ -285,8 +285,9 @@ class ROSAC(OffPolicyAlgorithm):
     critic: MultiTaskCritic
     critic_target: MultiTaskCritic
     replay_buffer: MultiTaskReplayBuffer
-    # SB3's SAC.load of a ROSAC file then fails with "Key ROSAC_file__load_it_with_ROSAC_load is an invalid
-    # object name" instead of building a SAC around ROSAC's networks.
+    # SB3's SAC.load of a ROSAC file then fails instead of building a SAC around ROSAC's networks: with
+    # a ValueError naming this key, which SB3 2.4 and later mask with a KeyError ('policy.optimizer')
+    # from the DQN compatibility patch in BaseAlgorithm.load (the ValueError shows as its cause).
     ROSAC_file__load_it_with_ROSAC_load: ClassVar[_FileMarker] = _FileMarker()
 
     def __init__(
