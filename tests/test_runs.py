@@ -103,6 +103,9 @@ def test_a_run_resumed_after_a_hard_interrupt_equals_an_uninterrupted_one(tmp_pa
     assert resumed["status"] == "finished" and resumed["resumed"][0]["from_steps"] == 100
     # Each part of the run records the code it ran: the start's is kept, the resume's beside it.
     assert resumed["code_at_start"] == run["code"] and resumed["resumed"][0]["code"] == resumed["code"]
+    # And the machine, which precision="auto" and so the results depend on.
+    assert resumed["machine_at_start"] == run["machine"] and resumed["resumed"][0]["machine"] == resumed["machine"]
+    assert set(run["machine"]) == {"cpu", "cpus", "fast_bf16", "cuda"} and run["machine"]["cpus"] == os.cpu_count()
     # The row at 150 was written before the interruption and again after: it is there once.
     assert [int(r["timesteps"]) for r in eval_rows(tmp_path / "b")] == [50, 100, 150, 200]
     assert eval_rows(tmp_path / "b") == eval_rows(tmp_path / "a")

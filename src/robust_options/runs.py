@@ -493,6 +493,25 @@ def _versions() -> dict[str, str]:
     }
 
 
+def _machine() -> dict[str, Any]:
+    """The machine a run trains on: results depend on it (``precision="auto"`` takes bfloat16 only
+    where the CPU multiplies it natively), so a run's record says which it was."""
+    import torch
+
+    from robust_options.algos.policies import fast_bf16_available
+
+    cpu = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError):
+        with open("/proc/cpuinfo") as file:
+            cpu = next((line.split(":", 1)[1].strip() for line in file if line.startswith("model name")), cpu)
+    return {
+        "cpu": cpu,
+        "cpus": os.cpu_count(),
+        "fast_bf16": fast_bf16_available("cpu"),
+        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+    }
+
+
 def _tensorboard_available() -> bool:
     try:
         import tensorboard  # noqa: F401
@@ -803,6 +822,7 @@ def _record(config: RunConfig, env_id: str, spec_name: str, hyperparameters: dic
         "version": __version__,
         "versions": _versions(),
         "code": code_version(),
+        "machine": _machine(),
         "eval": {
             "freq": config.resolved_eval_freq,
             "episodes": config.eval_episodes,
@@ -928,7 +948,14 @@ def _train_locked(
             )
         run["started"] = previous.get("started", _now())
         run["code_at_start"] = previous.get("code_at_start", previous.get("code"))
-        resumed = {"from_steps": checkpoint[0], "at": _now(), "exact": True, "code": run["code"]}
+        run["machine_at_start"] = previous.get("machine_at_start", previous.get("machine"))
+        resumed = {
+            "from_steps": checkpoint[0],
+            "at": _now(),
+            "exact": True,
+            "code": run["code"],
+            "machine": run["machine"],
+        }
         run["resumed"] = [*previous.get("resumed", []), resumed]
 
     import torch
