@@ -29,17 +29,6 @@ TINY_SAC = [
 ]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    """Tiny networks train fastest on one thread (and much faster than on two busy cores); restored after."""
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.mark.parametrize("command", [[], ["train"], ["evaluate"], ["plot"], ["list"]])
 def test_help_everywhere(command, capsys):
     code, out, _ = run_cli([*command, "--help"], capsys)

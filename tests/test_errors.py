@@ -20,14 +20,6 @@ from robust_options.eval.evaluate import evaluate
 SMALL = dict(buffer_size=200, learning_starts=10, batch_size=8, policy_kwargs={"net_arch": [8]})
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def rooms(**kwargs):
     return gym.make("RobustRooms-v0", **kwargs)
 

@@ -18,17 +18,6 @@ ENV_ID = "RobustRooms-v0"
 SAC_SETTINGS = dict(learning_starts=50, batch_size=32, policy_kwargs={"net_arch": [32, 32]})
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    """Tiny networks train fastest on one thread (and much faster than on two busy cores); restored after."""
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def read_csv(path):
     with open(path, newline="") as handle:
         return list(csv.DictReader(handle))

@@ -15,14 +15,6 @@ from robust_options.envs.env_checker import check_multitask_env
 SMALL = dict(buffer_size=500, learning_starts=20, batch_size=8, policy_kwargs={"net_arch": [8]})
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 class BreaksAt(gym.Wrapper):
     """From env step ``at`` on, the reward (or the observation) is ``value``: a buggy wrapper."""
 

@@ -29,14 +29,6 @@ CLI = [sys.executable, "-m", "robust_options.cli"]
 TINY_ARGS = [f"--set={key}={value!r}" for key, value in TINY.items()]
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def config(out: Path, algo: str = "sac", steps: int = 200, **changes) -> RunConfig:
     settings = dict(
         env="rooms",

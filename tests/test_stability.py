@@ -210,6 +210,13 @@ def test_target_actor_is_polyak_averaged_and_values_jumps():
     assert np.allclose(values, expected.numpy())
 
 
+def probe_batch() -> tuple[dict[str, np.ndarray], dict[str, th.Tensor]]:
+    """Six observations over the subtasks, as numpy (for ``predict``) and as tensors (for the actors)."""
+    rng = np.random.default_rng(0)
+    batch = {"observation": rng.uniform(-0.5, 0.5, (6, 2)).astype(np.float32), "subtask": np.arange(6) % K}
+    return batch, {key: th.as_tensor(value) for key, value in batch.items()}
+
+
 def test_deterministic_actions_can_come_from_the_averaged_actor(tmp_path):
     with pytest.raises(ValueError, match="deterministic_target_actor"):
         small_rosac(policy_kwargs=dict(net_arch=[16, 16], deterministic_target_actor=True))
@@ -218,9 +225,7 @@ def test_deterministic_actions_can_come_from_the_averaged_actor(tmp_path):
     )
     model.learn(120)
     policy = model.policy
-    rng = np.random.default_rng(0)
-    batch = {"observation": rng.uniform(-0.5, 0.5, (6, 2)).astype(np.float32), "subtask": np.arange(6) % K}
-    obs = {key: th.as_tensor(value) for key, value in batch.items()}
+    batch, obs = probe_batch()
     with th.no_grad():
         averaged = policy.actor_target._predict(obs, deterministic=True).numpy()
         online = policy.actor._predict(obs, deterministic=True).numpy()
@@ -260,9 +265,7 @@ def test_a_slower_actor_average_can_act_without_changing_training(tmp_path):
         assert th.equal(value, slow.policy.state_dict()[key]), key
     policy = slow.policy
     assert policy.actor_acting is not None
-    rng = np.random.default_rng(0)
-    batch = {"observation": rng.uniform(-0.5, 0.5, (6, 2)).astype(np.float32), "subtask": np.arange(6) % K}
-    obs = {key: th.as_tensor(value) for key, value in batch.items()}
+    batch, obs = probe_batch()
     with th.no_grad():
         acting = policy.actor_acting._predict(obs, deterministic=True).numpy()
         averaged = policy.actor_target._predict(obs, deterministic=True).numpy()

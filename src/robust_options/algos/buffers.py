@@ -37,6 +37,7 @@ from robust_options.envs.core import SubtaskFunctions
 __all__ = [
     "CompactDictReplayBuffer",
     "CompactReplayBuffer",
+    "FiniteRows",
     "MultiTaskBatch",
     "MultiTaskReplayBuffer",
     "WrittenRowsPickle",
@@ -123,13 +124,6 @@ class WrittenRowsPickle:
     def _rows_written(self) -> int:
         return self.buffer_size if self.full else self.pos
 
-    def add(self, obs: Any, next_obs: Any, action: Any, reward: Any, done: Any, infos: Any) -> None:
-        """SB3's ``add``, refusing non-finite observations and rewards (:func:`check_finite`)."""
-        check_finite(obs, "obs")
-        check_finite(next_obs, "next_obs")
-        check_finite(reward, "reward")
-        super().add(obs, next_obs, action, reward, done, infos)  # type: ignore[misc]
-
     def __getstate__(self) -> dict[str, Any]:
         """The buffer's ``__dict__`` with its row arrays cut to the rows written."""
         written = self._rows_written()
@@ -145,11 +139,22 @@ class WrittenRowsPickle:
         self.__dict__.update(state)
 
 
-class CompactReplayBuffer(WrittenRowsPickle, ReplayBuffer):
+class FiniteRows:
+    """Mixin for SB3 replay buffers: ``add`` refuses non-finite observations and rewards (:func:`check_finite`)."""
+
+    def add(self, obs: Any, next_obs: Any, action: Any, reward: Any, done: Any, infos: Any) -> None:
+        """SB3's ``add``, after :func:`check_finite` on the observations and rewards."""
+        check_finite(obs, "obs")
+        check_finite(next_obs, "next_obs")
+        check_finite(reward, "reward")
+        super().add(obs, next_obs, action, reward, done, infos)  # type: ignore[misc]
+
+
+class CompactReplayBuffer(FiniteRows, WrittenRowsPickle, ReplayBuffer):
     """SB3's ``ReplayBuffer`` whose pickles (checkpoints) hold only the rows written."""
 
 
-class CompactDictReplayBuffer(WrittenRowsPickle, DictReplayBuffer):
+class CompactDictReplayBuffer(FiniteRows, WrittenRowsPickle, DictReplayBuffer):
     """SB3's ``DictReplayBuffer`` whose pickles (checkpoints) hold only the rows written."""
 
 

@@ -49,7 +49,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from robust_options._validation import subtask_index
-from robust_options.algos.buffers import WrittenRowsPickle
+from robust_options.algos.buffers import FiniteRows, WrittenRowsPickle
 from robust_options.algos.policies import (
     PRECISIONS,
     MultiTaskPolicy,
@@ -493,7 +493,7 @@ class FrozenValue:
 # --------------------------------------------------------------------------------------------
 
 
-class SubtaskReplayBuffer(WrittenRowsPickle, ReplayBuffer):
+class SubtaskReplayBuffer(FiniteRows, WrittenRowsPickle, ReplayBuffer):
     """SB3's ``ReplayBuffer`` that remembers each stored completion's plain reward and candidates.
 
     With ``store_completions`` (AROSAC), :meth:`relabel_completions` recomputes the reward of every
