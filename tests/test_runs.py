@@ -22,7 +22,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from robust_options._io import atomic_write, write_json_atomic, write_report
 from robust_options.algos.registry import get_algorithm
-from robust_options.runs import RunConfig, RunFolderError, latest_checkpoint, run_status, train_run
+from robust_options.runs import RunConfig, RunConfigError, RunFolderError, latest_checkpoint, run_status, train_run
 
 TINY = dict(learning_starts=50, batch_size=16, buffer_size=2000, policy_kwargs={"net_arch": [16, 16]})
 CLI = [sys.executable, "-m", "robust_options.cli"]
@@ -690,6 +690,39 @@ def test_resume_may_raise_steps_keeping_the_run_s_default_frequencies(tmp_path):
     run = train_run(config(tmp_path / "r", steps=140, **defaults), resume=True, log=None)
     assert run["num_timesteps"] == 140 and run["eval"]["freq"] == 5 and run["checkpoint_freq"] == 10
     assert [int(r["timesteps"]) for r in eval_rows(tmp_path / "r")] == list(range(5, 141, 5))
+
+
+@pytest.mark.parametrize("algo", ["sac", "rosac"])
+def test_a_learning_rate_schedule_written_as_data_trains_resumes_exactly_and_is_recorded(tmp_path, algo):
+    schedule = {"schedule": "linear", "start": 1e-3, "end": 1e-4, "end_fraction": 0.5}
+    hyperparameters = {**TINY, "learning_rate": schedule}
+    train_run(config(tmp_path / "a", algo, hyperparameters=hyperparameters), log=None)
+    with pytest.raises(KeyboardInterrupt):
+        train_run(config(tmp_path / "b", algo, hyperparameters=hyperparameters), callbacks=[InterruptAt(157)], log=None)
+    run = train_run(config(tmp_path / "b", algo, hyperparameters=hyperparameters), resume=True, log=None)
+    assert run["hyperparameters"]["learning_rate"] == schedule  # as data, so a resume can compare it
+    assert same_parameters(parameters(tmp_path / "a", algo), parameters(tmp_path / "b", algo))
+    with open(tmp_path / "b" / "logs" / "progress_from_100.csv", newline="") as handle:
+        rates = [float(row["train/learning_rate"]) for row in csv.DictReader(handle) if row["train/learning_rate"]]
+    # Past half of the 200 steps the rate is the schedule's end.
+    assert rates and rates[-1] == pytest.approx(1e-4)
+    model = get_algorithm(algo).load(str(tmp_path / "b" / "model.zip"))
+    assert model.lr_schedule(1.0) == pytest.approx(1e-3) and model.lr_schedule(0.75) == pytest.approx(5.5e-4)
+
+
+@pytest.mark.parametrize(
+    "value, message",
+    [
+        ({"schedule": "cosine", "start": 1e-3, "end": 1e-4, "end_fraction": 1.0}, "as a schedule must be"),
+        ({"schedule": "linear", "start": 1e-3}, "as a schedule must be"),
+        ({"schedule": "linear", "start": 0.0, "end": 1e-4, "end_fraction": 1.0}, "start must be a finite number > 0"),
+        ({"schedule": "linear", "start": 1e-3, "end": 1e-4, "end_fraction": 0}, "end_fraction must be a number in"),
+    ],
+)
+def test_a_malformed_learning_rate_schedule_is_refused_naming_the_rule(tmp_path, value, message):
+    with pytest.raises(RunConfigError, match=message):
+        train_run(config(tmp_path / "r", hyperparameters={**TINY, "learning_rate": value}), log=None)
+    assert not (tmp_path / "r").exists()
 
 
 GAME_TINY = {

@@ -407,12 +407,48 @@ def _make_env(env_id: str, env_kwargs: dict[str, Any]):
     return env
 
 
+#: The keys of a learning-rate schedule written as data (a spec's TOML table, ``--set``, run.json).
+SCHEDULE_KEYS = ("schedule", "start", "end", "end_fraction")
+
+
+def learning_rate_schedule(value: Any) -> Any:
+    """A ``learning_rate`` as the algorithms take it: a number as it is, a schedule written as data,
+    ``{"schedule": "linear", "start": a, "end": b, "end_fraction": f}``, as SB3's ``LinearSchedule``
+    (``a`` at the start, then linearly to ``b`` at the fraction ``f`` of the run's env steps, ``b`` after).
+
+    Written as data so that a spec, ``--set`` and ``run.json`` can hold it and a resume compare it.
+    """
+    if not isinstance(value, dict):
+        return value
+    from stable_baselines3.common.utils import LinearSchedule
+
+    from robust_options._validation import positive, probability
+
+    where = "--set: learning_rate"
+    if sorted(value) != sorted(SCHEDULE_KEYS) or value["schedule"] != "linear":
+        raise RunConfigError(
+            f"{where} as a schedule must be {{'schedule': 'linear', 'start': A, 'end': B, 'end_fraction': F}}, "
+            f"got {value!r}"
+        )
+    try:
+        start = positive(value["start"], "learning_rate start")
+        end = positive(value["end"], "learning_rate end")
+        fraction = probability(value["end_fraction"], "learning_rate end_fraction", open_low=True)
+    except (TypeError, ValueError) as error:
+        raise RunConfigError(f"{where}: {error}") from None
+    return LinearSchedule(start, end, fraction)
+
+
 def _build_model(spec: Any, env: Any, env_id: str, seed: int, verbose: int, hyperparameters: dict[str, Any]):
     import gymnasium as gym
 
     errors = (TypeError, ValueError, AssertionError, KeyError)
-    try:  # a copy: SB3 fills nested dicts (policy_kwargs) in place, which would change the registry's defaults
-        return spec.make(env, seed=seed, verbose=verbose, **copy.deepcopy(hyperparameters))
+    # A copy: SB3 fills nested dicts (policy_kwargs) in place, which would change the registry's defaults.
+    given = copy.deepcopy(hyperparameters)
+    if "learning_rate" in given:
+        given["learning_rate"] = learning_rate_schedule(given["learning_rate"])
+    try:
+        return spec.make(env, seed=seed, verbose=verbose, **given)
     except errors as error:
         failure = error
     try:  # is it the overrides, or does the algorithm not take this env at all?
