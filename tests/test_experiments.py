@@ -19,6 +19,7 @@ from robust_options.experiments import (
     EXPERIMENTS,
     SpecError,
     aggregate,
+    check_finished,
     execute_run,
     load_spec,
     plan,
@@ -158,9 +159,23 @@ def test_key_lines_follow_tables_dotted_and_inline_keys():
 
 
 # ---------------------------------------------------------------------------------- planning
-def test_plan_scales_budgets_and_step_hyperparameters(tmp_path):
+def test_scale_scales_the_budget_and_leaves_the_hyperparameters_as_they_are(tmp_path):
     spec = load_spec("rooms")
-    runs = plan(spec, tmp_path, methods=["rosac", "naive"], seeds=2, scale=0.01)
+    for settings in ("library", "paper"):
+        unscaled = plan(spec, tmp_path, seeds=1, settings=settings)
+        scaled = plan(spec, tmp_path, seeds=1, settings=settings, scale=0.6)
+        assert [run.config["hyperparameters"] for run in scaled] == [r.config["hyperparameters"] for r in unscaled]
+        assert [run.config["steps"] for run in scaled] == [round(r.config["steps"] * 0.6) for r in unscaled]
+        assert {run.config["eval_freq"] for run in scaled} == {12_000}  # 20k x 0.6
+    # The paper settings keep the authors' warm-up and AROSAC's iteration length at any scale.
+    paper = plan(spec, tmp_path, seeds=1, settings="paper", scale=0.3)
+    arosac = next(run for run in paper if run.key == "arosac-paper")
+    assert not {"steps_per_iteration", "learning_starts"} & arosac.config["hyperparameters"].keys()  # the defaults
+
+
+def test_scale_step_hyperparameters_also_scales_the_warm_ups_and_iterations(tmp_path):
+    spec = load_spec("rooms")
+    runs = plan(spec, tmp_path, methods=["rosac", "naive"], seeds=2, scale=0.01, scale_step_hyperparameters=True)
     assert [(run.key, run.seed) for run in runs] == [("rosac", 0), ("naive", 0), ("rosac", 1), ("naive", 1)]
     rosac = runs[0].config
     assert rosac["steps"] == 5000 and rosac["eval_freq"] == 200 and rosac["seed"] == 0
@@ -173,7 +188,10 @@ def test_plan_scales_budgets_and_step_hyperparameters(tmp_path):
         "learning_starts": 10,
     }
     assert rosac["out"] == str(tmp_path / "runs" / "rosac" / "seed0") and rosac["threads"] == 1
-    assert plan(spec, tmp_path, methods=["rosac"], seeds=1)[0].config["hyperparameters"] == {}
+    assert (
+        plan(spec, tmp_path, methods=["rosac"], seeds=1, scale_step_hyperparameters=True)[0].config["hyperparameters"]
+        == {}
+    )
     with pytest.raises(ValueError, match="scale must be a finite number > 0"):
         plan(spec, tmp_path, methods=["rosac"], scale=0)
 
@@ -264,6 +282,20 @@ def test_a_finished_run_of_another_plan_is_refused(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match=r"differs from this sweep's: steps 200 \(the plan: 2000\)"):
         reproduce(spec_path, tmp_path / "sweep", methods=["rosac"], scale=10, echo=None)
     assert not (tmp_path / "sweep" / "sweep.json").exists()  # the refused call wrote nothing
+
+
+def test_a_finished_run_with_scaled_warm_ups_is_refused_by_a_budget_only_plan(tmp_path, monkeypatch):
+    # A run trained by --scale 0.6 with the step hyperparameters scaled (as every sweep before the
+    # option was) records learning_starts 6000; the plan leaves it to the registry's 10000.
+    _fake_run_layer(monkeypatch)
+    run = plan(load_spec("rooms"), tmp_path / "sweep", methods=["rosac"], seeds=1, scale=0.6)[0]
+    run.out.mkdir(parents=True)
+    record = {"status": "finished", "algo": "rosac", "seed": 0, "steps": 300_000}
+    (run.out / "run.json").write_text(json.dumps({**record, "hyperparameters": {"learning_starts": 6000}}))
+    with pytest.raises(ValueError, match=r"learning_starts=6000 \(the plan: 10000\)"):
+        check_finished(run)
+    (run.out / "run.json").write_text(json.dumps({**record, "hyperparameters": {"learning_starts": 10_000}}))
+    check_finished(run)  # the same run: accepted
 
 
 def test_a_folder_of_the_user_s_is_no_sweep_folder(tmp_path, monkeypatch):

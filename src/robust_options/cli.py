@@ -295,7 +295,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--scale",
         type=_number(float, 1e-9, "a positive number"),
         default=1.0,
-        help="multiply every step budget and evaluation frequency (default 1)",
+        help="multiply every step budget and evaluation frequency (default 1); hyperparameters stay as they are",
+    )
+    reproduce.add_argument(
+        "--scale-step-hyperparameters",
+        action="store_true",
+        help="also multiply the spec's step_hyperparameters (warm-ups, AROSAC's iteration length) by --scale: "
+        "this changes the algorithms, not only the budget",
     )
     reproduce.add_argument("--backend", choices=("process", "ray"), default="process", help="process (default) or ray")
     reproduce.add_argument("--ray-address", default=None, help="an existing Ray cluster (implies --backend ray)")
@@ -692,6 +698,7 @@ def _reproduce(args: argparse.Namespace) -> int:
             ray_address=args.ray_address,
             train=not args.aggregate_only,
             command=["robust-options", *args.argv],
+            scale_step_hyperparameters=args.scale_step_hyperparameters,
         )
     except (ValueError, RuntimeError, ImportError) as error:
         raise UsageError(str(error)) from error

@@ -70,10 +70,12 @@ def reproduce(
     train: bool = True,
     command: Sequence[str] | None = None,
     echo: Callable[[str], None] | None = print,
+    scale_step_hyperparameters: bool = False,
 ) -> tuple[SweepResult, dict[str, Any]]:
     """Run an experiment's sweep into ``out`` and aggregate it; return the sweep's result and the summary.
 
-    ``methods``, ``seeds``, ``scale`` and ``settings`` are :func:`~robust_options.experiments.sweep.plan`'s;
+    ``methods``, ``seeds``, ``scale``, ``settings`` and ``scale_step_hyperparameters`` are
+    :func:`~robust_options.experiments.sweep.plan`'s;
     ``backend``, ``workers`` and ``ray_address`` are :func:`~robust_options.experiments.sweep.run_sweep`'s.
 
     Args:
@@ -88,7 +90,16 @@ def reproduce(
     if not train:
         return SweepResult(), aggregate(out)
     _check_sweep_folder(out)
-    runs = plan(spec, out, methods=methods, seeds=seeds, scale=scale, settings=settings, command=command)
+    runs = plan(
+        spec,
+        out,
+        methods=methods,
+        seeds=seeds,
+        scale=scale,
+        settings=settings,
+        command=command,
+        scale_step_hyperparameters=scale_step_hyperparameters,
+    )
     from robust_options.runs import run_status
 
     for run in runs:  # refuse a folder holding another run before anything is written
@@ -97,6 +108,7 @@ def reproduce(
     details = dict(
         settings=settings,
         scale=scale,
+        scale_step_hyperparameters=scale_step_hyperparameters,
         budgets=[max(1, round(budget * scale)) for budget in spec.budgets],
         seeds=seeds or spec.seeds,
         methods=list(dict.fromkeys(run.method for run in runs)),

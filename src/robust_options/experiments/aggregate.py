@@ -255,7 +255,8 @@ def _markdown(report: Mapping[str, Any]) -> str:
     }
     lines = [f"# {report.get('title') or report['experiment']}", ""]
     lines.append(
-        f"Env `{report['env_id']}`, {_settings(report['settings'])}, scale {report.get('scale')}; "
+        f"Env `{report['env_id']}`, {_settings(report['settings'])}, scale {report.get('scale')}"
+        f"{' (the budget and the step hyperparameters)' if report.get('scale_step_hyperparameters') else ''}; "
         "mean ± std over seeds (ddof 0), n = seeds with that value; values at a budget are each run's "
         "learning curve interpolated there, `end` is each run's last evaluation."
     )
@@ -387,6 +388,8 @@ def aggregate(out: str | Path, *, budgets: Sequence[int] | None = None, figure: 
         # can hold sweeps of both (`--settings library`, then `--settings paper`).
         "settings": sorted({run["settings"] for run in manifest["runs"]}),
         "scale": manifest.get("scale"),
+        # Sweeps from before the option scaled the step hyperparameters with the budget.
+        "scale_step_hyperparameters": bool(manifest.get("scale_step_hyperparameters", manifest.get("scale", 1) != 1)),
         "budgets": budgets,
         "metrics": list(METRICS),
         "std": "population standard deviation over seeds (ddof=0)",

@@ -142,7 +142,7 @@ class ExperimentSpec:
         seeds: how many seeds (0 .. seeds-1) each method runs.
         steps: env steps per run, unless a method sets its own.
         step_hyperparameters: hyperparameters counted in env steps, which ``--scale`` multiplies
-            along with the budgets and evaluation frequency.
+            with the budgets when ``--scale-step-hyperparameters`` is given (never otherwise).
         evaluation: the periodic evaluation.
         budgets: env steps at which the summary reports every metric (besides the end).
         methods: name -> method, in the spec's order.

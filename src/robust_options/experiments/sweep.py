@@ -135,11 +135,13 @@ def _default_value(algo: str, env_id: str, name: str) -> Any:
     return None
 
 
-def _hyperparameters(spec: ExperimentSpec, method: MethodSpec, settings: str, scale: float) -> dict[str, Any]:
+def _hyperparameters(
+    spec: ExperimentSpec, method: MethodSpec, settings: str, scale: float, scale_step_hyperparameters: bool
+) -> dict[str, Any]:
     values = dict(method.hyperparameters)
     if settings == "paper":
         values.update(method.paper)
-    if scale != 1.0:
+    if scale_step_hyperparameters and scale != 1.0:
         for name in spec.step_hyperparameters:
             value = values.get(name, _default_value(method.algo, spec.env_id, name))
             if isinstance(value, int) and not isinstance(value, bool) and value > 0:
@@ -156,6 +158,7 @@ def plan(
     scale: float = 1.0,
     settings: str = "library",
     command: Sequence[str] | None = None,
+    scale_step_hyperparameters: bool = False,
 ) -> list[PlannedRun]:
     """The runs of ``spec`` in ``out``, seed-major (every method's seed 0 first), checked against the registry.
 
@@ -164,11 +167,15 @@ def plan(
         out: the sweep's directory; run folders go to ``out/runs/<key>/seed<k>``.
         methods: the spec's methods to run (default: all of them).
         seeds: how many seeds (``0 .. seeds-1``; default: the spec's).
-        scale: multiplies every step budget, the evaluation and checkpoint frequencies, the
-            summary's budgets and the spec's ``step_hyperparameters`` (for a quick look).
+        scale: multiplies every step budget, the evaluation and checkpoint frequencies and the
+            summary's budgets (for a quick look, or a longer run); the algorithms' hyperparameters
+            stay the settings' own.
         settings: ``"library"``, ``"paper"`` (the authors' training conditions, from each method's
             paper table) or ``"both"`` (every method with a paper table in both settings).
         command: the command line recorded in each run's ``run.json``.
+        scale_step_hyperparameters: also multiply the spec's ``step_hyperparameters`` (hyperparameters
+            counted in env steps: warm-ups, AROSAC's iteration length) by ``scale``. This changes the
+            algorithms, not only the budget (fewer random steps, more and shorter iterations).
     """
     if settings not in SETTINGS:
         raise ValueError(f"settings must be one of {SETTINGS}, got {settings!r}")
@@ -194,7 +201,7 @@ def plan(
                     algo=method.algo,
                     steps=steps,
                     seed=seed,
-                    hyperparameters=_hyperparameters(spec, method, variant, scale),
+                    hyperparameters=_hyperparameters(spec, method, variant, scale, scale_step_hyperparameters),
                     eval_freq=_scaled(evaluation.freq, scale),
                     eval_episodes=evaluation.episodes,
                     eval_length=evaluation.length,
@@ -226,7 +233,18 @@ def check_finished(run: PlannedRun) -> None:
         if recorded is not None and str(recorded).lower() != str(run.config[name]).lower():
             differences.append(f"{name} {recorded!r} (the plan: {run.config[name]!r})")
     recorded_hyperparameters = record.get("hyperparameters") or {}
-    for name, value in run.config["hyperparameters"].items():
+    planned = dict(run.config["hyperparameters"])
+    # run.json holds the values the run was built with, the registry's defaults among them: one the
+    # plan leaves to its default (a warm-up --scale-step-hyperparameters once scaled) is compared too.
+    from robust_options.algos.registry import get_algorithm
+    from robust_options.experiments.spec import _registered_algorithms
+
+    _registered_algorithms()
+    defaults = get_algorithm(run.algo).hyperparameters(run.config["env"])
+    for name in recorded_hyperparameters.keys() - planned.keys():
+        if name in defaults:
+            planned[name] = defaults[name]
+    for name, value in planned.items():
         if name in recorded_hyperparameters and recorded_hyperparameters[name] != _jsonable(value):
             differences.append(f"{name}={recorded_hyperparameters[name]!r} (the plan: {value!r})")
     if differences:
