@@ -151,3 +151,24 @@ def test_coinciding_curves_stay_visible(tmp_path):
     assert first.get_linewidth() > second.get_linewidth()  # the one beneath shows around the one on top
     assert first.get_linestyle() != second.get_linestyle() and first.get_marker() != second.get_marker()
     assert learning_curve_figure(runs).axes[0].get_ylim()[1] > 1.0  # a curve at 1 is not cut by the frame
+
+
+def test_the_iqm_figure_draws_the_interquartile_mean_and_its_bootstrap_band(tmp_path):
+    from robust_options.eval.plots import learning_curve_figure
+    from robust_options.eval.stats import iqm_intervals
+
+    # Five seeds, one far below the rest at 10: the IQM drops it, the mean does not.
+    values = [[0.0, 1.0], [0.0, 1.0], [0.0, 0.9], [0.0, 1.0], [0.0, 0.0]]
+    runs = {"m": [write_csv(tmp_path / f"s{k}.csv", [0, 10], {"random_success_rate": v}) for k, v in enumerate(values)]}
+    mean_axis = learning_curve_figure(runs, panels=PAPER_PANELS[:1]).axes[0]
+    iqm_axis = learning_curve_figure(runs, panels=PAPER_PANELS[:1], statistic="iqm", seed_lines=True).axes[0]
+    assert mean_axis.lines[0].get_ydata()[1] == pytest.approx(0.78)
+    assert iqm_axis.lines[0].get_ydata()[1] == pytest.approx((1.0 + 0.9 + 1.0) / 3)  # one cut at each end
+    assert len(iqm_axis.lines) == 1 + 5  # the IQM and every seed thinly
+    iqm, low, high = iqm_intervals(np.array(values))
+    band = iqm_axis.collections[0].get_paths()[0].vertices[:, 1]
+    assert band.min() == pytest.approx(min(low)) and band.max() == pytest.approx(max(high))
+    figure = learning_curve_figure(runs, panels=PAPER_PANELS[:1], statistic="iqm", seed_lines=True)
+    assert "interquartile mean" in figure.legends[0].get_title().get_text()
+    with pytest.raises(ValueError, match="statistic must be one of"):
+        learning_curve_figure(runs, statistic="median")

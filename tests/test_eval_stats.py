@@ -1,12 +1,15 @@
-"""Wilson score intervals against closed forms, published values and SciPy."""
+"""Wilson score intervals against closed forms, published values and SciPy; IQM intervals against rliable."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.stats import binomtest
 
-from robust_options.eval import wilson_interval
+from robust_options.eval import iqm_interval, wilson_interval
+from robust_options.eval.stats import iqm_intervals
 
 Z = 1.959963984540054
 
@@ -56,3 +59,53 @@ def test_bad_input():
         wilson_interval(0.5, 10)
     with pytest.raises(TypeError, match="n must be an integer"):
         wilson_interval(1, True)
+
+
+# ---------------------------------------------------------------------------------- IQM over seeds
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.floats(0.0, 1.0), min_size=1, max_size=12), st.integers(0, 2**31 - 1))
+def test_iqm_interval_is_rliable_s(scores, seed):
+    from rliable import library, metrics
+
+    values = np.array(scores)
+    np.random.seed(seed)  # noqa: NPY002
+    points, intervals = library.get_interval_estimates(
+        {"s": values[:, None]}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=300
+    )
+    iqm, low, high = iqm_interval(values, reps=300, seed=seed)
+    assert iqm == pytest.approx(float(points["s"][0]), abs=1e-12)
+    assert (low, high) == pytest.approx(tuple(np.asarray(intervals["s"]).ravel()), abs=1e-12)
+    assert values.min() - 1e-12 <= low <= high <= values.max() + 1e-12  # a mean of equal values may round
+
+
+def test_iqm_interval_is_reproducible_and_leaves_numpy_s_generator_alone():
+    np.random.seed(11)  # noqa: NPY002
+    expected = np.random.random(3)  # noqa: NPY002
+    np.random.seed(11)  # noqa: NPY002
+    first = iqm_interval([0.1, 0.5, 0.9, 1.0, 0.0, 0.7])
+    # As if the interval had not been computed:
+    assert np.array_equal(np.random.random(3), expected)  # noqa: NPY002
+    assert iqm_interval([0.1, 0.5, 0.9, 1.0, 0.0, 0.7]) == first
+    assert first[0] == pytest.approx(np.mean([0.1, 0.5, 0.7, 0.9]))  # 6 seeds: one cut at each end
+
+
+def test_iqm_intervals_resample_each_column_and_match_the_single_column_form():
+    scores = np.array([[0.0, 1.0], [1.0, 1.0], [1.0, 1.0], [1.0, 0.0]])
+    iqm, low, high = iqm_intervals(scores)
+    assert iqm.tolist() == [1.0, 1.0] and low.shape == high.shape == (2,)
+    assert iqm_intervals(scores[:, :1])[1][0] == iqm_interval(scores[:, 0])[1]
+
+
+@pytest.mark.parametrize(
+    ("args", "kwargs", "error", "match"),
+    [
+        (([],), {}, ValueError, "scores must be a finite"),
+        (([0.5, float("nan")],), {}, ValueError, "scores must be a finite"),
+        ((["a", "b"],), {}, TypeError, "scores must be real numbers"),
+        (([0.5], 1.0), {}, ValueError, "confidence"),
+        (([0.5],), {"reps": 0}, ValueError, "reps must be a positive integer"),
+    ],
+)
+def test_iqm_interval_refuses_bad_input_naming_it(args, kwargs, error, match):
+    with pytest.raises(error, match=match):
+        iqm_interval(*args, **kwargs)

@@ -415,6 +415,8 @@ def test_aggregation_of_hand_made_eval_files(tmp_path):
     assert b["final"]["random_success_rate"] == {
         "mean": pytest.approx(0.7),
         "std": 0.0,
+        "iqm": pytest.approx(0.7),
+        "iqm_ci": [pytest.approx(0.7), pytest.approx(0.7)],  # one seed: nothing to resample
         "n": 1,
         "seeds": [0],
         "missing_seeds": [1],
@@ -464,7 +466,37 @@ def test_metric_at_and_read_curve_edge_cases(tmp_path):
     curve = {"timesteps": np.array([10.0, 20.0]), "x": np.array([np.nan, np.nan])}
     assert metric_at(curve, "x", None) is None and metric_at(curve, "y", 10) is None
     summary = summarise({"m": {0: None}}, budgets=[10], metrics=["x"])
-    assert summary["m"]["final"]["x"] == {"mean": None, "std": None, "n": 0, "seeds": [], "missing_seeds": [0]}
+    assert summary["m"]["final"]["x"] == {
+        "mean": None,
+        "std": None,
+        "iqm": None,
+        "iqm_ci": None,
+        "n": 0,
+        "seeds": [],
+        "missing_seeds": [0],
+    }
+
+
+def test_the_iqm_columns_are_rliable_s_on_a_fixed_set_of_curves():
+    from rliable import library, metrics
+
+    rng = np.random.default_rng(4)
+    steps = np.array([0.0, 100.0, 200.0])
+    curves = {"m": {seed: {"timesteps": steps, "x": rng.random(3)} for seed in range(8)}}
+    curves["m"][7] = {"timesteps": np.array([0.0, 160.0]), "x": np.array([0.5, 0.9])}  # stopped before 200
+    summary = summarise(curves, budgets=[150, 200], metrics=["x"])["m"]
+    for cell, budget in ((summary["budgets"]["150"]["x"], 150), (summary["budgets"]["200"]["x"], 200)):
+        values = np.array([metric_at(curves["m"][seed], "x", budget) for seed in cell["seeds"]])
+        np.random.seed(0)  # noqa: NPY002 (rliable draws its resamples from NumPy's global generator)
+        points, intervals = library.get_interval_estimates(
+            {"x": values[:, None]}, lambda scores: np.array([metrics.aggregate_iqm(scores)]), reps=2000
+        )
+        assert cell["iqm"] == pytest.approx(float(points["x"][0]), abs=1e-12)
+        assert cell["iqm_ci"] == pytest.approx(np.asarray(intervals["x"]).ravel().tolist(), abs=1e-12)
+        # The middle half of the seeds: 8 seeds keep 4, 7 seeds keep 5 (a quarter, rounded down, cut).
+        kept = np.sort(values)[len(values) // 4 : len(values) - len(values) // 4]
+        assert cell["iqm"] == pytest.approx(kept.mean()) and cell["iqm_ci"][0] <= cell["iqm"] <= cell["iqm_ci"][1]
+    assert summary["budgets"]["200"]["x"]["n"] == 7 and summary["budgets"]["150"]["x"]["n"] == 8
 
 
 # ---------------------------------------------------------------------------------- end to end

@@ -267,12 +267,20 @@ def build_parser() -> argparse.ArgumentParser:
     plot = commands.add_parser(
         "plot",
         help="plot learning curves of runs",
-        description="Plot the paper's three panels from runs' eval.csv, one curve (mean +- std) per algorithm.",
+        description="Plot the paper's three panels from runs' eval.csv, one curve (mean +- std, or the IQM "
+        "and its 95%% bootstrap interval) per algorithm.",
     )
     plot.add_argument("runs", metavar="DIR", type=Path, nargs="+", help="run directories (or eval CSV files)")
     plot.add_argument("--out", type=Path, required=True, help="figure file: .png, .pdf or .svg")
     plot.add_argument("--title", default=None, help="figure title")
     plot.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    plot.add_argument(
+        "--statistic",
+        choices=("mean", "iqm"),
+        default="mean",
+        help="line and band: mean +- std (default) or the interquartile mean and its 95%% bootstrap interval",
+    )
+    plot.add_argument("--seed-lines", action="store_true", help="also draw each run's own curve, thin")
     plot.set_defaults(handler=_plot, command_parser=plot)
 
     reproduce = commands.add_parser(
@@ -673,7 +681,9 @@ def _plot(args: argparse.Namespace) -> int:
         raise UsageError(f"--out: {args.out} exists; pass --overwrite to replace it")
     _check_writable(args.out, "--out")
     try:
-        out = plot_learning_curves(groups, args.out, title=args.title)
+        out = plot_learning_curves(
+            groups, args.out, title=args.title, statistic=args.statistic, seed_lines=args.seed_lines
+        )
     except ValueError as error:
         raise UsageError(str(error)) from error
     counts = ", ".join(f"{label} ({len(paths)} runs)" for label, paths in groups.items())

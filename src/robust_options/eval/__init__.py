@@ -3,7 +3,8 @@
 * :func:`evaluate`: whole tasks against a ``"random"``, ``"mcts"`` or ``"exhaustive"`` adversary
   (or any adversary object), batched over env copies; returns an :class:`EvaluationResult`.
 * :class:`MCTSAdversary`, :class:`ExhaustiveAdversary`, :class:`RandomAdversary`: the adversaries.
-* :func:`wilson_interval`: the 95% interval of a success rate.
+* :func:`wilson_interval`: the 95% interval of a success rate; :func:`iqm_interval`: the
+  interquartile mean over seeds and its bootstrap interval (rliable).
 * :class:`RobustEvalCallback`: periodic evaluation during training, to a CSV and SB3's logger.
 * :func:`plot_learning_curves`, :func:`learning_curves`, :func:`load_eval_csv`: the paper's three
   panels from those CSV logs.
@@ -26,7 +27,7 @@ from robust_options.eval.adversaries import (
 )
 from robust_options.eval.evaluate import DEFAULT_TASK_LENGTHS, EvaluationResult, default_task_length, evaluate
 from robust_options.eval.rollouts import EnvPool, EpisodeOutcome, EpisodeRequest, run_episodes
-from robust_options.eval.stats import wilson_interval
+from robust_options.eval.stats import iqm_interval, wilson_interval
 
 __all__ = [
     "DEFAULT_TASK_LENGTHS",
@@ -46,6 +47,7 @@ __all__ = [
     "default_task_length",
     "enumerate_tasks",
     "evaluate",
+    "iqm_interval",
     "learning_curves",
     "load_eval_csv",
     "plot_learning_curves",

@@ -59,14 +59,31 @@ _LINESTYLES = ("-", "--", "-.", ":")
 _MARKERS = ("o", "s", "^", "D", "v", "P")
 
 
+#: what a figure's line and band show: the mean and +- one std, or the interquartile mean and its
+#: 95% stratified-bootstrap interval (rliable's, :func:`robust_options.eval.stats.iqm_intervals`).
+STATISTICS = ("mean", "iqm")
+
+
 @dataclass(frozen=True)
 class Curve:
-    """A method's learning curve: ``mean`` and ``std`` over ``n_runs`` runs at each of ``steps``."""
+    """A method's learning curve: ``mean`` and ``std`` over ``n_runs`` runs at each of ``steps``;
+    ``runs`` holds each run's values there (``n_runs x len(steps)``)."""
 
     steps: np.ndarray
     mean: np.ndarray
     std: np.ndarray
     n_runs: int
+    runs: np.ndarray | None = None
+
+    def band(self, statistic: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(centre, low, high)`` of ``statistic`` (one of :data:`STATISTICS`) at each step."""
+        if statistic == "iqm":
+            from robust_options.eval.stats import iqm_intervals
+
+            if self.runs is None:
+                raise ValueError("statistic: 'iqm' needs the curve's runs")
+            return iqm_intervals(self.runs)
+        return self.mean, self.mean - self.std, self.mean + self.std
 
 
 def load_eval_csv(path: str | Path) -> dict[str, np.ndarray]:
@@ -123,7 +140,7 @@ def _curve(tables: Sequence[dict[str, np.ndarray]], column: str) -> Curve | None
             raise ValueError(f"{column}: the runs' evaluation steps do not overlap, so they cannot be averaged")
         grid = np.unique(np.concatenate([s[(s >= start) & (s <= stop)] for s, _ in series]))
         stacked = np.stack([np.interp(grid, s, v) for s, v in series])
-    return Curve(steps=grid, mean=stacked.mean(axis=0), std=stacked.std(axis=0), n_runs=len(series))
+    return Curve(steps=grid, mean=stacked.mean(axis=0), std=stacked.std(axis=0), n_runs=len(series), runs=stacked)
 
 
 def learning_curves(runs: Mapping[str, Sequence[str | Path | Mapping[str, Any]]], column: str) -> dict[str, Curve]:
@@ -172,12 +189,16 @@ def learning_curve_figure(
     title: str | None = None,
     task_length: int | None = None,
     seed_lines: bool = False,
+    statistic: str = "mean",
 ) -> Any:
     """The :class:`matplotlib.figure.Figure` that :func:`plot_learning_curves` saves (same arguments)."""
     from matplotlib.figure import Figure
 
     if not panels:
         raise ValueError("panels must name at least one panel")
+    if statistic not in STATISTICS:
+        raise ValueError(f"statistic must be one of {STATISTICS}, got {statistic!r}")
+    shown = "interquartile mean over runs, band: its 95% bootstrap interval" if statistic == "iqm" else "mean ± std"
     positive_int(task_length, "task_length", allow_none=True)
     runs = _check_runs(runs)
     tables = {label: [_as_table(run) for run in method_runs] for label, method_runs in runs.items()}
@@ -193,9 +214,10 @@ def learning_curve_figure(
                 continue
             drawn += 1
             colour = f"C{index % 10}"
+            centre, low, high = curve.band(statistic)
             axis.plot(
                 curve.steps,
-                curve.mean,
+                centre,
                 color=colour,
                 label=f"{label} (n={curve.n_runs})",
                 linestyle=_LINESTYLES[index % len(_LINESTYLES)],
@@ -205,9 +227,7 @@ def learning_curve_figure(
                 linewidth=max(1.0, 2.8 - 0.5 * index),  # earlier methods wider: coinciding curves show both
                 zorder=2 + index,
             )
-            axis.fill_between(
-                curve.steps, curve.mean - curve.std, curve.mean + curve.std, color=colour, alpha=0.15, linewidth=0
-            )
+            axis.fill_between(curve.steps, low, high, color=colour, alpha=0.15, linewidth=0)
             if seed_lines:  # each run thinly under the mean: a dip of one seed shows as itself
                 for table in method_tables:
                     if panel.column in table:
@@ -236,7 +256,16 @@ def learning_curve_figure(
                 handles.append(handle)
                 labels.append(label)
     # Three to a row: six labels with seed counts in one row ran past a three-panel figure's edges.
-    figure.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 3), frameon=False)
+    caption = f"line: {shown}" + ("; thin: each run" if seed_lines else "")
+    figure.legend(
+        handles,
+        labels,
+        loc="outside lower center",
+        ncol=min(len(labels), 3),
+        frameon=False,
+        title=caption if statistic == "iqm" or seed_lines else None,
+        title_fontsize="small",
+    )
     if title:
         figure.suptitle(title)
     return figure
@@ -251,8 +280,9 @@ def plot_learning_curves(
     dpi: int = 150,
     task_length: int | None = None,
     seed_lines: bool = False,
+    statistic: str = "mean",
 ) -> Path:
-    """Draw the learning curves of several methods x seeds as mean +- std, one panel per metric.
+    """Draw the learning curves of several methods x seeds, one panel per metric.
 
     Args:
         runs: method label -> its runs (CSV paths from :class:`RobustEvalCallback`, or tables).
@@ -262,13 +292,17 @@ def plot_learning_curves(
         dpi: resolution of raster output.
         task_length: the top of the subtasks panel (default: read from the runs, see the module docstring).
         seed_lines: also draw every run's own curve, thin, in its method's colour.
+        statistic: ``"mean"`` (line: the mean over runs; band: +- one std) or ``"iqm"`` (line: the
+            interquartile mean; band: its 95% stratified-bootstrap interval, rliable's).
 
     Returns the path written. A panel whose column no run has says so instead of a curve.
     """
     out = Path(out)
     if out.suffix.lower() not in _FORMATS:
         raise ValueError(f"out: the figure must end in one of {_FORMATS}, got {out.name!r}")
-    figure = learning_curve_figure(runs, panels=panels, title=title, task_length=task_length, seed_lines=seed_lines)
+    figure = learning_curve_figure(
+        runs, panels=panels, title=title, task_length=task_length, seed_lines=seed_lines, statistic=statistic
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(out, dpi=dpi)
     return out

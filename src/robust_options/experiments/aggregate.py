@@ -3,11 +3,13 @@
 For every method (and settings) of a sweep, its seeds' ``eval.csv`` files give:
 
 - ``figure.png`` and ``figure.pdf``: the paper's three panels (success against the random and the
-  MCTS adversary, subtasks completed against MCTS) against env steps, mean +- std over seeds, one
-  line per method (drawn by :func:`robust_options.eval.plots.plot_learning_curves`);
+  MCTS adversary, subtasks completed against MCTS) against env steps, the interquartile mean over
+  seeds with its 95% bootstrap band, one line per method and every seed's own curve thin under it
+  (drawn by :func:`robust_options.eval.plots.plot_learning_curves`);
 - ``summary.json`` and ``summary.md``: per method and metric, the mean, the standard deviation
-  (over seeds, ``ddof=0`` as in the figure) and the number of seeds, at each of the spec's budgets
-  and at the end of training.
+  (over seeds, ``ddof=0`` as in the figure), the number of seeds, and the interquartile mean with
+  its 95% stratified-bootstrap interval (rliable's, :func:`robust_options.eval.stats.iqm_intervals`),
+  at each of the spec's budgets and at the end of training.
 
 They also hold, per method and seed, how robust its learning was against the MCTS adversary
 (:func:`robustness`): the first evaluation reaching ``ROBUST_THRESHOLD`` (0.9), the worst
@@ -34,6 +36,7 @@ import numpy as np
 
 from robust_options._io import write_report
 from robust_options.eval.plots import PAPER_PANELS, load_eval_csv, plot_learning_curves
+from robust_options.eval.stats import BOOTSTRAP_REPS, iqm_interval
 from robust_options.experiments.sweep import read_manifest
 
 __all__ = ["METRICS", "ROBUST_THRESHOLD", "aggregate", "metric_at", "read_curve", "robustness", "summarise"]
@@ -121,15 +124,29 @@ def metric_at(curve: Mapping[str, np.ndarray] | None, metric: str, budget: int |
 
 
 def _statistics(values: Mapping[int, float | None]) -> dict[str, Any]:
+    """Over the seeds with a value: mean, std, n, and the IQM with its 95% interval (:func:`_add_iqm`)."""
     present = {seed: v for seed, v in values.items() if v is not None}
     data = np.array(list(present.values()), dtype=float)
     return {
         "mean": float(data.mean()) if len(data) else None,
         "std": float(data.std()) if len(data) else None,
+        "iqm": None,
+        "iqm_ci": None,
         "n": len(data),
         "seeds": sorted(present),
         "missing_seeds": sorted(seed for seed in values if values[seed] is None),
+        "_values": [present[seed] for seed in sorted(present)],
     }
+
+
+def _add_iqm(cells: Sequence[dict[str, Any]]) -> None:
+    """Fill each cell's ``iqm`` and ``iqm_ci`` from its seeds' values: rliable's IQM and 95% interval
+    (:func:`robust_options.eval.stats.iqm_interval`), each cell resampled on its own."""
+    for cell in cells:
+        values = cell.pop("_values")
+        if values:
+            iqm, low, high = iqm_interval(values)
+            cell["iqm"], cell["iqm_ci"] = iqm, [low, high]
 
 
 def summarise(
@@ -145,8 +162,9 @@ def summarise(
         metrics: eval.csv columns.
 
     Returns ``{method: {"budgets": {budget: {metric: stats}}, "final": {metric: stats, "timesteps":
-    stats}}}`` where stats is ``{"mean", "std", "n", "seeds", "missing_seeds"}`` (mean and std
-    ``None`` when no seed has the value).
+    stats}}}`` where stats is ``{"mean", "std", "iqm", "iqm_ci", "n", "seeds", "missing_seeds"}``
+    (``None`` when no seed has the value): ``iqm`` is the interquartile mean over seeds and
+    ``iqm_ci`` its 95% stratified-bootstrap interval, as rliable computes them.
     """
     summary: dict[str, Any] = {}
     for method, by_seed in curves.items():
@@ -157,7 +175,9 @@ def summarise(
             for budget in budgets
         }
         final = {metric: _statistics({s: metric_at(c, metric, None) for s, c in by_seed.items()}) for metric in metrics}
+        _add_iqm([*(cell for cells in at_budgets.values() for cell in cells.values()), *final.values()])
         final["timesteps"] = _statistics({s: metric_at(c, "timesteps", None) for s, c in by_seed.items()})
+        final["timesteps"].pop("_values")  # where the runs ended: no IQM
         summary[method] = {"budgets": at_budgets, "final": final}
     return summary
 
@@ -196,8 +216,10 @@ def _robustness_over_seeds(seeds: Mapping[str, dict[str, Any] | None]) -> dict[s
     runs = [value for value in seeds.values() if value is not None]
     late = {seed: value["late_mean"] if value else None for seed, value in seeds.items()}
     reached = [value for value in runs if value["first_reaching"] is not None]
+    late_mean = _statistics({int(seed): value for seed, value in late.items()})
+    _add_iqm([late_mean])
     return {
-        "late_mean": _statistics({int(seed): value for seed, value in late.items()}),
+        "late_mean": late_mean,
         "seeds_reaching": len(reached),
         "seeds_evaluated": len(runs),
         "worst_after_reaching": min((value["worst_after_reaching"] for value in reached), default=None),
@@ -231,6 +253,13 @@ def _format(stats: Mapping[str, Any], digits: int = 2) -> str:
     return f"{stats['mean']:.{digits}f} ± {stats['std']:.{digits}f} (n={stats['n']})"
 
 
+def _format_iqm(stats: Mapping[str, Any], digits: int = 2) -> str:
+    if stats["iqm"] is None:
+        return "-"
+    low, high = stats["iqm_ci"]
+    return f"{stats['iqm']:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
 def _steps(value: float) -> str:
     if value >= 1_000_000 and value % 1_000_000 == 0:
         return f"{value / 1_000_000:g}M"
@@ -257,8 +286,10 @@ def _markdown(report: Mapping[str, Any]) -> str:
     lines.append(
         f"Env `{report['env_id']}`, {_settings(report['settings'])}, scale {report.get('scale')}"
         f"{' (the budget and the step hyperparameters)' if report.get('scale_step_hyperparameters') else ''}; "
-        "mean ± std over seeds (ddof 0), n = seeds with that value; values at a budget are each run's "
-        "learning curve interpolated there, `end` is each run's last evaluation."
+        "mean ± std over seeds (ddof 0), n = seeds with that value, and the interquartile mean (IQM) "
+        f"with its 95% percentile interval from {BOOTSTRAP_REPS:,} stratified-bootstrap resamples of the "
+        "seeds (rliable); values at a budget are each run's learning curve interpolated there, `end` "
+        "is each run's last evaluation."
     )
     if report.get("code"):
         described = ", ".join(
@@ -283,6 +314,12 @@ def _markdown(report: Mapping[str, Any]) -> str:
         for method in report["methods"].values():
             cells = [_format(method["budgets"][str(b)][metric]) for b in budgets] + [_format(method["final"][metric])]
             lines.append(f"| {method['label']} | " + " | ".join(cells) + " |")
+        lines += ["", f"IQM over seeds [95% stratified-bootstrap interval], {names.get(metric, metric)}:", ""]
+        lines.append("| method | " + " | ".join(header) + " |")
+        lines.append("|---" * (len(header) + 1) + "|")
+        for method in report["methods"].values():
+            cells = [_format_iqm(method["budgets"][str(b)][metric]) for b in budgets]
+            lines.append(f"| {method['label']} | " + " | ".join([*cells, _format_iqm(method["final"][metric])]) + " |")
     lines += ["", f"## Robustness: success vs MCTS, threshold {ROBUST_THRESHOLD}", ""]
     lines.append(
         "Per seed: the first evaluation at or above the threshold, the worst evaluation from then on and "
@@ -302,13 +339,16 @@ def _markdown(report: Mapping[str, Any]) -> str:
             first = "never" if value["first_reaching"] is None else _steps(value["first_reaching"])
             cells = [_two(value[key]) for key in ("worst_after_reaching", "share_after_reaching", "late_mean")]
             lines.append(f"| {method['label']} | {seed} | {first} | " + " | ".join(cells) + " |")
-    lines += ["", "| method | late mean over seeds | seeds reaching | worst after reaching, any seed |"]
-    lines.append("|---|---|---|---|")
+    lines += [
+        "",
+        "| method | late mean over seeds | its IQM [95% interval] | seeds reaching | worst after reaching, any seed |",
+    ]
+    lines.append("|---|---|---|---|---|")
     for method in report["methods"].values():
         summary = method["robustness"]
         lines.append(
-            f"| {method['label']} | {_format(summary['late_mean'])} | {summary['seeds_reaching']} of "
-            f"{summary['seeds_evaluated']} | {_two(summary['worst_after_reaching'])} |"
+            f"| {method['label']} | {_format(summary['late_mean'])} | {_format_iqm(summary['late_mean'])} | "
+            f"{summary['seeds_reaching']} of {summary['seeds_evaluated']} | {_two(summary['worst_after_reaching'])} |"
         )
     missing = [
         f"- {method['label']}: seeds {stats['missing_seeds']} have no value at the end"
@@ -409,7 +449,9 @@ def aggregate(out: str | Path, *, budgets: Sequence[int] | None = None, figure: 
             report["figures"] = []
             for suffix in (".png", ".pdf"):
                 try:
-                    path = plot_learning_curves(groups, out / f"figure{suffix}", title=title, seed_lines=True)
+                    path = plot_learning_curves(
+                        groups, out / f"figure{suffix}", title=title, seed_lines=True, statistic="iqm"
+                    )
                 except ValueError as error:
                     report["figure_note"] = f"No figure: {error}."
                     break
