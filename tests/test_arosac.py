@@ -218,6 +218,30 @@ def test_bf16_subtask_sac_stays_close_to_float32_on_a_fixed_batch():
     assert F.cosine_similarity(steps["fp32"], steps["bf16"], dim=0) > 0.98
 
 
+def test_random_steps_act_at_random_while_training_from_learning_starts():
+    def run(learning_starts, **kwargs):
+        mdp = SubtaskMDP(gym.make("RobustRooms-v0"), RIGHT, bonus="plain", start="naive")
+        options = dict(batch_size=16, policy_kwargs=dict(net_arch=[8, 8]), seed=0, device="cpu")
+        model = SubtaskSAC("MlpPolicy", mdp, learning_starts=learning_starts, **options, **kwargs)
+        model.learn(300)
+        return model.replay_buffer.actions[:300, 0], model.policy.state_dict()
+
+    # The authors' warm-up: random actions for 200 steps, updates from 50.
+    early_updates, early_weights = run(50, random_steps=200)
+    sb3_late, late_weights = run(200)  # SB3's rule: random and untrained until 200
+    sb3_early, _ = run(50)
+    # The first 200 actions are the same uniform draws as SB3's with learning_starts=200 ...
+    np.testing.assert_array_equal(early_updates[:200], sb3_late[:200])
+    # ... where SB3's with learning_starts=50 acts with its policy from step 50 on,
+    assert not np.array_equal(early_updates[50:200], sb3_early[50:200])
+    # and the networks trained from step 50, not 200.
+    assert not all(th.equal(early_weights[k], late_weights[k]) for k in early_weights)
+    model = tiny(random_steps=250)
+    assert model.random_steps == 250 and model.trainer_config().random_steps == 250 and tiny().random_steps is None
+    with pytest.raises(ValueError, match="random_steps must be a non-negative integer or None"):
+        tiny(random_steps=-1)
+
+
 def test_subtask_sac_precision_is_fp32_or_bf16():
     with pytest.raises(ValueError, match="precision"):
         wide_subtask_sac(precision="auto")  # resolved by the trainer, never passed on as is

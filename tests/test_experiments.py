@@ -74,7 +74,7 @@ def test_shipped_specs_load_and_list_the_papers_methods():
     rooms, f110, ablation = (load_spec(name) for name in ("rooms", "f110", "rooms-ablation"))
     assert set(EXPERIMENTS) == {"rooms", "f110", "rooms-ablation"}
     assert set(rooms.methods) == six and set(f110.methods) == six
-    assert (rooms.env_id, rooms.seeds, rooms.steps, rooms.evaluation.length) == ("RobustRooms-v0", 10, 500_000, 5)
+    assert (rooms.env_id, rooms.seeds, rooms.steps, rooms.evaluation.length) == ("RobustRooms-v0", 10, 350_000, 5)
     assert (f110.env_id, f110.seeds, f110.steps, f110.evaluation.length) == ("RobustF110-v0", 5, 1_000_000, 25)
     assert ablation.seeds == 10 and {m.algo for m in ablation.methods.values()} == {"rosac", "rosac_a"}
     assert rooms.evaluation.adversaries == ("random", "mcts") and rooms.evaluation.mcts_simulations == 1000
@@ -178,7 +178,7 @@ def test_scale_step_hyperparameters_also_scales_the_warm_ups_and_iterations(tmp_
     runs = plan(spec, tmp_path, methods=["rosac", "naive"], seeds=2, scale=0.01, scale_step_hyperparameters=True)
     assert [(run.key, run.seed) for run in runs] == [("rosac", 0), ("naive", 0), ("rosac", 1), ("naive", 1)]
     rosac = runs[0].config
-    assert rosac["steps"] == 5000 and rosac["eval_freq"] == 200 and rosac["seed"] == 0
+    assert rosac["steps"] == 3500 and rosac["eval_freq"] == 200 and rosac["seed"] == 0
     # ROSAC's learning_starts is the registry's paper default (10k); NAIVE's step counts are its
     # constructor's defaults (learning_starts 1000, steps_per_iteration 10k), read up to AROSAC.
     assert rosac["hyperparameters"] == {"learning_starts": 100}
@@ -290,7 +290,7 @@ def test_a_finished_run_with_scaled_warm_ups_is_refused_by_a_budget_only_plan(tm
     _fake_run_layer(monkeypatch)
     run = plan(load_spec("rooms"), tmp_path / "sweep", methods=["rosac"], seeds=1, scale=0.6)[0]
     run.out.mkdir(parents=True)
-    record = {"status": "finished", "algo": "rosac", "seed": 0, "steps": 300_000}
+    record = {"status": "finished", "algo": "rosac", "seed": 0, "steps": run.config["steps"]}
     (run.out / "run.json").write_text(json.dumps({**record, "hyperparameters": {"learning_starts": 6000}}))
     with pytest.raises(ValueError, match=r"learning_starts=6000 \(the plan: 10000\)"):
         check_finished(run)

@@ -205,6 +205,7 @@ _CONFIG_ATTRIBUTES = {
             "ent_coef",
             "buffer_size",
             "learning_starts",
+            "random_steps",
             "tau",
             "gamma",
             "train_freq",
@@ -265,6 +266,10 @@ class AROSAC(BaseAlgorithm):
         ent_coef: a float or ``"auto"``/``"auto_<init>"``.
         buffer_size: each subtask SAC's (SB3's name and form; so are the next five).
         learning_starts: counted in each subtask's own steps, once.
+        random_steps: each subtask acts uniformly at random for its first this many steps (once),
+            training from ``learning_starts`` on; ``None`` (default): until ``learning_starts``,
+            SB3's rule. The authors act at random for 10,000 (``start_steps``, the whole first
+            iteration) and update from 1,000 (``update_after``; keyshor/rosac, ``hybrid_gym/rl/sac/sac.py``).
         tau: the target networks' soft-update rate.
         gamma: the discount.
         train_freq: an int or ``(n, "step" | "episode")``.
@@ -338,6 +343,7 @@ class AROSAC(BaseAlgorithm):
         ent_coef: float | str | None = None,
         buffer_size: int = 1_000_000,
         learning_starts: int = 1_000,
+        random_steps: int | None = None,
         tau: float = 0.005,
         gamma: float = 0.99,
         train_freq: int | tuple[int, str] = 1,
@@ -423,6 +429,7 @@ class AROSAC(BaseAlgorithm):
             ent_coef=ent_coef,
             buffer_size=positive_int(buffer_size, "buffer_size"),
             learning_starts=positive_int(learning_starts, "learning_starts", minimum=0),
+            random_steps=positive_int(random_steps, "random_steps", minimum=0, allow_none=True),
             tau=probability(tau, "tau", open_low=True),
             gamma=discount(gamma, "gamma"),
             train_freq=check_train_freq(train_freq),
@@ -543,6 +550,11 @@ class AROSAC(BaseAlgorithm):
     def learning_starts(self) -> int:
         """Steps of each subtask before its SAC trains, counted once over the run."""
         return self.config.learning_starts
+
+    @property
+    def random_steps(self) -> int | None:
+        """Steps of each subtask acted at random, counted once (``None``: ``learning_starts``)."""
+        return self.config.random_steps
 
     @property
     def tau(self) -> float:

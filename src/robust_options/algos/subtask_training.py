@@ -143,12 +143,21 @@ class SubtaskSAC(SAC):
             (:class:`MixedPrecisionLinear`; weights, gradients, Adam's state, the other layers,
             losses and targets stay float32). Acting and evaluation are always float32. Resolve
             ``"auto"`` first (:func:`~robust_options.algos.policies.resolve_precision`).
+        random_steps: act uniformly at random for the first this many steps, while training from
+            ``learning_starts`` on (``None``: SB3's rule, random until ``learning_starts``). The
+            authors' SAC acts at random for its first ``start_steps`` and updates from
+            ``update_after`` (keyshor/rosac, ``hybrid_gym/rl/sac/sac.py``); SB3 ties both to one count.
             Every other argument is SB3 ``SAC``'s.
     """
 
-    def __init__(self, *args: Any, precision: str = "fp32", **kwargs: Any) -> None:
+    def __init__(self, *args: Any, precision: str = "fp32", random_steps: int | None = None, **kwargs: Any) -> None:
         self.precision = check_precision(precision, resolved=True)
+        self.random_steps = random_steps
         super().__init__(*args, **kwargs)
+
+    def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> Any:
+        """SB3's, acting at random until ``random_steps`` where that is later than ``learning_starts``."""
+        return super()._sample_action(max(learning_starts, self.random_steps or 0), action_noise, n_envs)
 
     def _setup_model(self) -> None:
         super()._setup_model()
@@ -556,6 +565,8 @@ class TrainerConfig:
         relabel_completions: recompute stored completion rewards with each new frozen value.
         env_completion_bonus: keep the env's completion bonus B in the rewards (``False``: B = 0
             in the subtask MDPs, as the authors' DAGGER and NAIVE).
+        random_steps: each SAC acts at random for its first this many steps (``None``:
+            ``learning_starts``; :class:`SubtaskSAC`).
         precision: of the SACs' first layers while training, as asked (``"auto"``, ``"fp32"`` or
             ``"bf16"``); each :class:`SubtaskTrainer` resolves it on the CPU it trains on
             (:func:`~robust_options.algos.policies.resolve_precision`).
@@ -582,6 +593,7 @@ class TrainerConfig:
     optimizer_kwargs: dict[str, Any] | None = None
     env_completion_bonus: bool = True
     precision: str = "fp32"
+    random_steps: int | None = None
 
     @staticmethod
     def network_fields(policy_kwargs: Mapping[str, Any]) -> dict[str, Any]:
@@ -715,6 +727,7 @@ class SubtaskTrainer:
             device="cpu",
             verbose=0,
             precision=resolve_precision(config.precision, "cpu", get_flattened_obs_dim(self.mdp.observation_space)),
+            random_steps=config.random_steps,
         )
         load_sac_weights(self.model.policy, weights)
         self._resume(ent_coef, training_state)
