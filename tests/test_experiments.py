@@ -173,6 +173,15 @@ def test_scale_scales_the_budget_and_leaves_the_hyperparameters_as_they_are(tmp_
     assert not {"steps_per_iteration", "learning_starts"} & arosac.config["hyperparameters"].keys()  # the defaults
 
 
+def test_threads_set_every_run_s_cpus(tmp_path):
+    spec = load_spec("rooms")
+    runs = plan(spec, tmp_path, seeds=1, threads=2)
+    assert {(run.cpus, run.config["threads"]) for run in runs} == {(2, 2)}
+    assert {run.cpus for run in plan(spec, tmp_path, seeds=1)} == {1}
+    with pytest.raises(ValueError, match="threads must be a positive integer or None"):
+        plan(spec, tmp_path, seeds=1, threads=0)
+
+
 def test_scale_step_hyperparameters_also_scales_the_warm_ups_and_iterations(tmp_path):
     spec = load_spec("rooms")
     runs = plan(spec, tmp_path, methods=["rosac", "naive"], seeds=2, scale=0.01, scale_step_hyperparameters=True)

@@ -195,7 +195,7 @@ def test_train_out_dir_resume_alone_continues_the_run_as_its_run_json_says(tmp_p
         train_run(config(folder, **settings), callbacks=[InterruptAt(157)], log=None)
     # A differing option is named by its flag, not as a dict dump.
     code, _, err = run_cli(["train", "--out", str(folder), "--resume", "--mcts-parallel", "4", "--no-progress"], capsys)
-    assert code == 2 and "--mcts-parallel: the run's 1, asked 4" in err and "Traceback" not in err
+    assert code == 2 and "--mcts-parallel: the run's 16, asked 4" in err and "Traceback" not in err
     code, _, err = run_cli(["train", "--out", str(folder), "--resume", "--set", "batch_size=8"], capsys)
     assert code == 2 and "--set batch_size: the run's 16, asked 8" in err
     code, _, err = run_cli(["train", "--out", str(folder), "--resume", "--no-progress", "--threads", "1"], capsys)

@@ -183,7 +183,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--eval-seed", type=int, default=0, help="evaluation seed (default 0)")
     train.add_argument("--mcts-simulations", type=_positive_int, default=1000, help="MCTS budget per evaluation (1000)")
     train.add_argument(
-        "--mcts-parallel", type=_positive_int, default=1, help="MCTS simulations run at once (1: sequential UCT)"
+        "--mcts-parallel",
+        type=_positive_int,
+        default=16,
+        help="MCTS simulations run at once (default 16; 1: sequential UCT)",
     )
     train.add_argument(
         "--checkpoint-freq",
@@ -314,6 +317,12 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--backend", choices=("process", "ray"), default="process", help="process (default) or ray")
     reproduce.add_argument("--ray-address", default=None, help="an existing Ray cluster (implies --backend ray)")
     reproduce.add_argument("--workers", type=_positive_int, default=None, help="CPUs used at once (default: all)")
+    reproduce.add_argument(
+        "--threads",
+        type=_positive_int,
+        default=None,
+        help="CPUs (torch threads) of each run (default: each method's cpus in the spec, 1 in the shipped specs)",
+    )
     reproduce.add_argument(
         "--settings",
         choices=("library", "paper", "both"),
@@ -709,6 +718,7 @@ def _reproduce(args: argparse.Namespace) -> int:
             train=not args.aggregate_only,
             command=["robust-options", *args.argv],
             scale_step_hyperparameters=args.scale_step_hyperparameters,
+            threads=args.threads,
         )
     except (ValueError, RuntimeError, ImportError) as error:
         raise UsageError(str(error)) from error

@@ -133,7 +133,8 @@ class RunConfig:
         eval_freq: evaluate every this many env steps (``None``: ``steps // 20``; 0: never).
         eval_episodes, eval_length, eval_adversaries, eval_seed: the periodic evaluation
             (``eval_length`` ``None``: the paper's for the env).
-        mcts_simulations, mcts_parallel: the MCTS adversary's budget and batch.
+        mcts_simulations, mcts_parallel: the MCTS adversary's budget and batch (16 simulations at once by
+            default: an evaluation of 100 Rooms tasks took 1.7 s against 8.6 s one at a time).
         checkpoint_freq: checkpoint every this many env steps (``None``: ``steps // 10``; 0: never).
         threads: torch threads (``None``: every CPU this process may use,
             :func:`robust_options.algos.default_threads`).
@@ -157,7 +158,7 @@ class RunConfig:
     eval_adversaries: list[str] = field(default_factory=lambda: ["random", "mcts"])
     eval_seed: int = 0
     mcts_simulations: int = 1000
-    mcts_parallel: int = 1
+    mcts_parallel: int = 16
     checkpoint_freq: int | None = None
     threads: int | None = None
     progress: bool = True

@@ -71,11 +71,12 @@ def reproduce(
     command: Sequence[str] | None = None,
     echo: Callable[[str], None] | None = print,
     scale_step_hyperparameters: bool = False,
+    threads: int | None = None,
 ) -> tuple[SweepResult, dict[str, Any]]:
     """Run an experiment's sweep into ``out`` and aggregate it; return the sweep's result and the summary.
 
-    ``methods``, ``seeds``, ``scale``, ``settings`` and ``scale_step_hyperparameters`` are
-    :func:`~robust_options.experiments.sweep.plan`'s;
+    ``methods``, ``seeds``, ``scale``, ``settings``, ``scale_step_hyperparameters`` and ``threads``
+    are :func:`~robust_options.experiments.sweep.plan`'s;
     ``backend``, ``workers`` and ``ray_address`` are :func:`~robust_options.experiments.sweep.run_sweep`'s.
 
     Args:
@@ -99,6 +100,7 @@ def reproduce(
         settings=settings,
         command=command,
         scale_step_hyperparameters=scale_step_hyperparameters,
+        threads=threads,
     )
     from robust_options.runs import run_status
 

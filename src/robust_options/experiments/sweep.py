@@ -159,6 +159,7 @@ def plan(
     settings: str = "library",
     command: Sequence[str] | None = None,
     scale_step_hyperparameters: bool = False,
+    threads: int | None = None,
 ) -> list[PlannedRun]:
     """The runs of ``spec`` in ``out``, seed-major (every method's seed 0 first), checked against the registry.
 
@@ -176,11 +177,13 @@ def plan(
         scale_step_hyperparameters: also multiply the spec's ``step_hyperparameters`` (hyperparameters
             counted in env steps: warm-ups, AROSAC's iteration length) by ``scale``. This changes the
             algorithms, not only the budget (fewer random steps, more and shorter iterations).
+        threads: the CPUs (torch threads) of every run, in place of each method's ``cpus``.
     """
     if settings not in SETTINGS:
         raise ValueError(f"settings must be one of {SETTINGS}, got {settings!r}")
     positive(scale, "scale")
     positive_int(seeds, "seeds", maximum=MAX_SEEDS, allow_none=True)
+    positive_int(threads, "threads", allow_none=True)
     chosen = spec.check_methods(methods, settings=settings)
     out = Path(out)
     evaluation = spec.evaluation
@@ -210,14 +213,15 @@ def plan(
                     mcts_simulations=evaluation.mcts_simulations,
                     mcts_parallel=evaluation.mcts_parallel,
                     checkpoint_freq=None if checkpoint_freq is None else _scaled(checkpoint_freq, scale),
-                    threads=method.cpus,
+                    threads=threads or method.cpus,
                     progress=False,
                     verbose=0,
                     tensorboard=None,
                     out=str(out / "runs" / key / f"seed{seed}"),
                     command=list(command or ["robust-options", "reproduce", spec.name]),
                 )
-                runs.append(PlannedRun(method.name, variant, key, label, method.algo, seed, method.cpus, config))
+                cpus = threads or method.cpus
+                runs.append(PlannedRun(method.name, variant, key, label, method.algo, seed, cpus, config))
     return runs
 
 
