@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -10,8 +12,9 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import robust_options  # noqa: F401
-from robust_options.algos import ROSAC, EpsilonGreedyAdversary, MultiTaskBatch, ROSAC_a
+from robust_options.algos import PAPER_HYPERPARAMETERS, ROSAC, EpsilonGreedyAdversary, MultiTaskBatch, ROSAC_a
 from robust_options.algos.policies import MultiTaskPolicy
+from robust_options.algos.schedules import schedule_from_data
 from robust_options.envs import AdversaryContext
 from robust_options.envs.rooms import RoomsEnv
 
@@ -22,6 +25,11 @@ def small_rosac(env="RobustRooms-v0", **kwargs) -> ROSAC:
     options = dict(learning_starts=100, batch_size=16, seed=0, policy_kwargs=dict(net_arch=[16, 16]))
     options.update(kwargs)
     return ROSAC("MultiTaskPolicy", env, **options)
+
+
+def is_linear(layer: th.nn.Module) -> bool:
+    """A stacked linear layer (a parameter-free LayerNorm, Rooms' default in the critics, has no weight)."""
+    return getattr(layer, "weight", None) is not None
 
 
 def hand_batch() -> MultiTaskBatch:
@@ -125,7 +133,7 @@ def test_soft_value_is_min_q_minus_entropy_per_subtask_network():
         # Subtask k's actor and critics alone, rebuilt from the stacked weights.
         latent = features[k]
         for layer in policy.actor.latent.net:
-            latent = latent @ layer.weight[k] + layer.bias[k] if hasattr(layer, "weight") else layer(latent)
+            latent = latent @ layer.weight[k] + layer.bias[k] if is_linear(layer) else layer(latent)
         mean = latent @ policy.actor.mu.weight[k] + policy.actor.mu.bias[k]
         log_std = (latent @ policy.actor.log_std.weight[k] + policy.actor.log_std.bias[k]).clamp(-20, 2)
         gaussian = mean + log_std.exp() * noise[k]
@@ -137,7 +145,7 @@ def test_soft_value_is_min_q_minus_entropy_per_subtask_network():
             stack = c * K + k
             x = th.cat([features[k], action], -1)
             for layer in policy.critic_target.q_networks.net:
-                x = x @ layer.weight[stack] + layer.bias[stack] if hasattr(layer, "weight") else layer(x)
+                x = x @ layer.weight[stack] + layer.bias[stack] if is_linear(layer) else layer(x)
             qs.append(x[:, 0])
         expected = th.minimum(qs[0], qs[1]) - ent[k] * log_prob
         th.testing.assert_close(value[k], expected, rtol=1e-4, atol=1e-4)
@@ -267,13 +275,55 @@ def test_training_installs_the_exploration_adversary():
 
 
 # ----------------------------------------------------------------------------- SB3 API
-def test_paper_defaults_for_rooms():
+def test_library_defaults_for_rooms_are_the_paper_s_with_the_stability_study_s_departures():
     model = ROSAC("MultiTaskPolicy", gym.make("RobustRooms-v0"))
-    assert model.learning_rate == 1e-2 and model.batch_size == 100 and model.learning_starts == 10_000
-    assert model.policy_kwargs["net_arch"] == [64, 64]
+    # The paper's (Section 5): hidden sizes, entropy weight, warm-up, tau, gamma.
+    assert model.learning_starts == 10_000 and model.policy_kwargs["net_arch"] == [64, 64]
     th.testing.assert_close(model.ent_coef_values(), th.full((3,), 0.05))
     assert model.tau == 0.005 and model.gamma == 0.99
     assert model.policy.actor.latent.net[0].weight.shape == (3, 2, 64)
+    # The study's (docs/rosac.md, Stability): batch 256 per subtask, lr 1e-2 to 1e-3 over the first
+    # half of learn's steps, timeouts min(V, 0), LayerNorm, the averaged actor for jumps and acting.
+    assert model.batch_size == 256 and model.subtask_timeouts == "pessimistic"
+    assert [model.lr_schedule(p) for p in (1.0, 0.75, 0.5, 0.0)] == pytest.approx([1e-2, 5.5e-3, 1e-3, 1e-3])
+    assert model.policy.critic_layer_norm and model.policy.target_actor and model.policy.deterministic_target_actor
+    # The paper's own values stay in PAPER_HYPERPARAMETERS (the reproduction's paper settings use them).
+    assert PAPER_HYPERPARAMETERS["RobustRooms-v0"] == dict(
+        learning_rate=1e-2, ent_coef=0.05, batch_size=100, learning_starts=10_000, net_arch=[64, 64]
+    )
+    # Given values win; the averaged actor's options are defaulted together or not at all.
+    mine = ROSAC(
+        "MultiTaskPolicy",
+        "RobustRooms-v0",
+        batch_size=100,
+        learning_rate=3e-3,
+        subtask_timeouts="bootstrap",
+        policy_kwargs={"acting_actor_tau": 0.001, "target_actor": True},
+    )
+    assert (mine.batch_size, mine.lr_schedule(0.0), mine.subtask_timeouts) == (100, 3e-3, "bootstrap")
+    assert mine.policy.acting_actor_tau == 0.001 and not mine.policy.deterministic_target_actor
+    assert mine.policy.critic_layer_norm  # not one of the averaged actor's: still defaulted
+    # F1/10th keeps its defaults until the study has been run there.
+    f110 = ROSAC("MultiTaskPolicy", "RobustF110-v0")
+    assert (f110.batch_size, f110.subtask_timeouts, f110.lr_schedule(0.0)) == (128, "bootstrap", 1e-3)
+    assert not f110.policy.critic_layer_norm and not f110.policy.target_actor
+
+
+def test_the_defaults_are_the_study_s_pla_b256_lrdecay_configuration_draw_for_draw():
+    """The Rooms sweep of the new defaults ran as the study's method pla_b256_lrdecay (its values
+    written out); a model built with the defaults trains to the same parameters."""
+    import tomllib
+
+    spec = Path(__file__).resolve().parents[1] / "benchmarks/results/reproduce/rooms-stability/spec.toml"
+    explicit = tomllib.loads(spec.read_text())["methods"]["pla_b256_lrdecay"]["hyperparameters"]
+    explicit = {**explicit, "learning_rate": schedule_from_data(explicit["learning_rate"])}
+    small = dict(learning_starts=200, seed=3)
+    trained = []
+    for given in ({}, explicit):  # each built and trained before the next: SB3 seeds globally
+        model = ROSAC("MultiTaskPolicy", "RobustRooms-v0", **small, **given)
+        trained.append(model.learn(600).policy.state_dict())
+    first, second = trained
+    assert first.keys() == second.keys() and all(th.equal(first[k], second[k]) for k in first)
 
 
 def test_short_learn_logs_per_subtask_keys():

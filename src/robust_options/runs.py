@@ -408,36 +408,15 @@ def _make_env(env_id: str, env_kwargs: dict[str, Any]):
     return env
 
 
-#: The keys of a learning-rate schedule written as data (a spec's TOML table, ``--set``, run.json).
-SCHEDULE_KEYS = ("schedule", "start", "end", "end_fraction")
-
-
 def learning_rate_schedule(value: Any) -> Any:
-    """A ``learning_rate`` as the algorithms take it: a number as it is, a schedule written as data,
-    ``{"schedule": "linear", "start": a, "end": b, "end_fraction": f}``, as SB3's ``LinearSchedule``
-    (``a`` at the start, then linearly to ``b`` at the fraction ``f`` of the run's env steps, ``b`` after).
+    """A ``learning_rate`` as the algorithms take it: a number as it is, a schedule written as data
+    (:func:`robust_options.algos.schedules.schedule_from_data`) as SB3's ``LinearSchedule``."""
+    from robust_options.algos.schedules import schedule_from_data
 
-    Written as data so that a spec, ``--set`` and ``run.json`` can hold it and a resume compare it.
-    """
-    if not isinstance(value, dict):
-        return value
-    from stable_baselines3.common.utils import LinearSchedule
-
-    from robust_options._validation import positive, probability
-
-    where = "--set: learning_rate"
-    if sorted(value) != sorted(SCHEDULE_KEYS) or value["schedule"] != "linear":
-        raise RunConfigError(
-            f"{where} as a schedule must be {{'schedule': 'linear', 'start': A, 'end': B, 'end_fraction': F}}, "
-            f"got {value!r}"
-        )
     try:
-        start = positive(value["start"], "learning_rate start")
-        end = positive(value["end"], "learning_rate end")
-        fraction = probability(value["end_fraction"], "learning_rate end_fraction", open_low=True)
+        return schedule_from_data(value)
     except (TypeError, ValueError) as error:
-        raise RunConfigError(f"{where}: {error}") from None
-    return LinearSchedule(start, end, fraction)
+        raise RunConfigError(f"--set: {error}") from None
 
 
 def _build_model(spec: Any, env: Any, env_id: str, seed: int, verbose: int, hyperparameters: dict[str, Any]):

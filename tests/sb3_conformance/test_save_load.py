@@ -277,7 +277,9 @@ def test_save_load_policy(tmp_path, model_class):
 
     policy = model.policy
     policy_class = policy.__class__
-    actor = policy.actor
+    # The actor that gives the deterministic actions: on Rooms ROSAC's default is the Polyak-averaged
+    # one (deterministic_target_actor), which SB3's test, written for one actor, takes as policy.actor.
+    actor = policy.acting_actor(True) if hasattr(policy, "acting_actor") else policy.actor
     actor_class = actor.__class__
     params = deepcopy(policy.state_dict())
     policy.load_state_dict({name: th.rand_like(param) for name, param in params.items()})

@@ -17,6 +17,7 @@ _EXPORTS = {
     "MultiTaskReplayBuffer": "buffers",
     "MultiTaskPolicy": "policies",
     "default_threads": "policies",
+    "DEFAULT_HYPERPARAMETERS": "rosac",
     "PAPER_HYPERPARAMETERS": "rosac",
     "ROSAC": "rosac",
     "ROSAC_a": "rosac",

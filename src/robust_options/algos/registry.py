@@ -109,12 +109,15 @@ def _algorithm(module: str, cls_name: str, policy: str | None = None):
 
 
 def _paper_defaults(module: str, table: str) -> dict[str, dict[str, Any]]:
-    """A per-env hyperparameter table of ``module`` (the one the algorithm resolves itself), in ``make``'s terms."""
+    """A per-env hyperparameter table of ``module`` (the one the algorithm resolves itself), in
+    ``make``'s terms: the policy's options (``net_arch``, and ROSAC's ``POLICY_DEFAULTS``) in ``policy_kwargs``."""
+    from robust_options.algos.rosac import POLICY_DEFAULTS
+
     values_by_env = getattr(importlib.import_module(f"robust_options.algos.{module}"), table)
     return {
         env_id: {
-            **{k: v for k, v in values.items() if k != "net_arch"},
-            "policy_kwargs": {"net_arch": values["net_arch"]},
+            **{k: v for k, v in values.items() if k not in POLICY_DEFAULTS},
+            "policy_kwargs": {k: v for k, v in values.items() if k in POLICY_DEFAULTS},
         }
         for env_id, values in values_by_env.items()
     }
@@ -126,7 +129,7 @@ for _name, _module, _cls, _policy, _table, _description in (
         "rosac",
         "ROSAC",
         "MultiTaskPolicy",
-        "PAPER_HYPERPARAMETERS",
+        "DEFAULT_HYPERPARAMETERS",
         "Robust Option SAC (paper Algorithm 2): min over next subtasks in the target, epsilon-greedy adversary (0.15)",
     ),
     (
@@ -134,7 +137,7 @@ for _name, _module, _cls, _policy, _table, _description in (
         "rosac",
         "ROSAC_a",
         "MultiTaskPolicy",
-        "PAPER_HYPERPARAMETERS",
+        "DEFAULT_HYPERPARAMETERS",
         "ROSAC_a ablation: ROSAC with a uniformly random training adversary (epsilon = 1)",
     ),
     (

@@ -38,6 +38,7 @@ as SAC's, so a zip has the same layout).
 
 from __future__ import annotations
 
+import copy
 import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar, cast
@@ -73,11 +74,20 @@ from robust_options.algos.policies import (
     clear_gradients,
     resolve_precision,
 )
+from robust_options.algos.schedules import schedule_from_data
 from robust_options.envs.core import Adversary, AdversaryContext, return_bounds
 from robust_options.envs.game import OptionsView, StagewiseGame
 from robust_options.envs.registry import EnvTable
 
-__all__ = ["PAPER_HYPERPARAMETERS", "ROSAC", "UPDATE_SCHEDULES", "EpsilonGreedyAdversary", "PolicySnapshot", "ROSAC_a"]
+__all__ = [
+    "DEFAULT_HYPERPARAMETERS",
+    "PAPER_HYPERPARAMETERS",
+    "ROSAC",
+    "UPDATE_SCHEDULES",
+    "EpsilonGreedyAdversary",
+    "PolicySnapshot",
+    "ROSAC_a",
+]
 
 UPDATE_SCHEDULES = ("every_step", "per_subtask")
 NEXT_VALUES = ("min", "uniform")
@@ -115,6 +125,21 @@ def check_target_clip(value: Any, name: str = "target_clip") -> bool | tuple[flo
 # the registered envs, a view of the env table (envs/registry.py, the "rosac" entry of each EnvInfo);
 # batch_size is per subtask (F1/10th: the paper's 5 x 128; Rooms: 3 x 100, the paper's 300 in total).
 PAPER_HYPERPARAMETERS: Mapping[str, dict[str, Any]] = EnvTable(lambda info: info.settings("rosac"))
+#: The MultiTaskPolicy options a default table may hold (ROSAC puts them in ``policy_kwargs``).
+POLICY_DEFAULTS = ("net_arch", "critic_layer_norm", "target_actor", "deterministic_target_actor")
+# The averaged actor's options: defaulted together or not at all (a user's target_actor=False or
+# acting_actor_tau must not meet a defaulted deterministic_target_actor=True).
+_ACTOR_AVERAGING = ("target_actor", "deterministic_target_actor", "acting_actor_tau")
+
+
+def _library_settings(info: Any) -> dict[str, Any] | None:
+    paper = info.settings("rosac")
+    return None if paper is None else {**paper, **(info.settings("rosac_library") or {})}
+
+
+# ROSAC's defaults: the paper's settings, with the library's departures from them where the env's
+# table has some (the "rosac_library" entry; RobustRooms-v0: the stabilisers of docs/rosac.md).
+DEFAULT_HYPERPARAMETERS: Mapping[str, dict[str, Any]] = EnvTable(_library_settings)
 # Other envs: SB3's SAC defaults.
 GENERIC_HYPERPARAMETERS: dict[str, Any] = dict(
     learning_rate=3e-4, ent_coef="auto", batch_size=256, learning_starts=100, net_arch=[256, 256]
@@ -216,9 +241,12 @@ class ROSAC(OffPolicyAlgorithm):
             :mod:`robust_options.envs.core`), an env id, or a VecEnv of them; or a
             :class:`~robust_options.envs.game.StagewiseGame`, on which ROSAC plays the options
             agent and answers the adversary agent's turns with its epsilon-greedy rule.
-        learning_rate: ``None`` takes the paper's value for the registered benchmark envs
-            (:data:`PAPER_HYPERPARAMETERS`), else SB3's SAC default (so do ``batch_size``,
-            ``learning_starts`` and ``ent_coef``).
+        learning_rate: ``None`` takes the library's default for the registered benchmark envs
+            (:data:`DEFAULT_HYPERPARAMETERS`: the paper's values, :data:`PAPER_HYPERPARAMETERS`,
+            with the stability study's departures; on Rooms 1e-2 decayed linearly to 1e-3 over the
+            first half of each ``learn`` call's steps), else SB3's SAC default (so do
+            ``batch_size``, ``learning_starts``, ``ent_coef`` and ``subtask_timeouts``). A
+            schedule may be written as data (:mod:`robust_options.algos.schedules`).
         batch_size: **per subtask**: a gradient step uses ``K * batch_size`` rows.
         learning_starts: SB3's; ``None`` as ``learning_rate``.
         ent_coef: a float, ``"auto"``/``"auto_<init>"`` (tuned per subtask, towards
@@ -248,8 +276,9 @@ class ROSAC(OffPolicyAlgorithm):
             ``gamma`` imply: :func:`~robust_options.envs.core.return_bounds`), or ``(low, high)``.
         subtask_timeouts: what the critic target does at a step the per-subtask time limit truncated
             (``info["subtask_timed_out"]``; evaluation counts such a timeout as a failure):
-            ``"bootstrap"`` (default, as every truncation, and as the authors' code): the value
-            of the next state, as if the game went on; ``"pessimistic"``: the worse of the game
+            ``"bootstrap"`` (as every truncation, and as the authors' code; the default where the
+            env's table sets none): the value of the next state, as if the game went on;
+            ``"pessimistic"`` (Rooms' default): the worse of the game
             going on and the game ending there, ``min(V(s'), 0)``: while values are negative (early
             on) as ``"bootstrap"``, so timing out escapes no step cost, and once they are positive
             a timeout forfeits them, so stalling short of an exit is no longer nearly free (with
@@ -267,7 +296,10 @@ class ROSAC(OffPolicyAlgorithm):
             ``critic_weight_decay`` (AdamW) and ``target_actor`` (a Polyak-averaged actor for the
             values after a jump and the exploration adversary, as the authors' code), with
             ``deterministic_target_actor`` (that actor gives the deterministic actions) or
-            ``acting_actor_tau`` (a slower average of the actor gives them).
+            ``acting_actor_tau`` (a slower average of the actor gives them). Those the env's
+            defaults set (:data:`POLICY_DEFAULTS`; Rooms: LayerNorm and the averaged actor, acting)
+            fill what ``policy_kwargs`` leaves out; the averaged actor's three options are filled
+            only if none is given.
 
     Training statistics, per subtask (``train/<key>/<subtask>``) and averaged (``train/<key>``):
     ``critic_loss``, ``actor_loss``, ``ent_coef`` (and ``ent_coef_loss``), ``q_abs_max`` and
@@ -319,7 +351,7 @@ class ROSAC(OffPolicyAlgorithm):
         precision: str = "auto",
         update_schedule: str = "every_step",
         target_clip: bool | tuple[float, float] = False,
-        subtask_timeouts: str = "bootstrap",
+        subtask_timeouts: str | None = None,
         max_grad_norm: float | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -354,6 +386,11 @@ class ROSAC(OffPolicyAlgorithm):
         self.precision = check_precision(precision)
         self.update_schedule = update_schedule
         self.target_clip = check_target_clip(target_clip)
+        if isinstance(getattr(env, "unwrapped", None), StagewiseGame):
+            env = OptionsView(env)  # play the options agent; answer the adversary's turns ourselves
+        defaults = DEFAULT_HYPERPARAMETERS.get(env_id(env) or "", GENERIC_HYPERPARAMETERS)
+        if subtask_timeouts is None:
+            subtask_timeouts = defaults.get("subtask_timeouts", "bootstrap")
         if subtask_timeouts not in SUBTASK_TIMEOUTS:
             raise ValueError(f"subtask_timeouts must be one of {SUBTASK_TIMEOUTS}, got {subtask_timeouts!r}")
         self.subtask_timeouts = subtask_timeouts
@@ -361,11 +398,11 @@ class ROSAC(OffPolicyAlgorithm):
         self.target_bounds: tuple[float, float] | None = None
         self.failure_reward: float | None = None  # subtask_timeouts="fail": the env's lowest step reward
 
-        if isinstance(getattr(env, "unwrapped", None), StagewiseGame):
-            env = OptionsView(env)  # play the options agent; answer the adversary's turns ourselves
-        defaults = PAPER_HYPERPARAMETERS.get(env_id(env) or "", GENERIC_HYPERPARAMETERS)
         policy_kwargs = dict(policy_kwargs or {})
-        policy_kwargs.setdefault("net_arch", list(defaults["net_arch"]))
+        averaging_given = bool(policy_kwargs.keys() & set(_ACTOR_AVERAGING))
+        for key in POLICY_DEFAULTS:
+            if key in defaults and not (key in _ACTOR_AVERAGING and averaging_given):
+                policy_kwargs.setdefault(key, copy.deepcopy(defaults[key]))
         replay_buffer_class = replay_buffer_class or MultiTaskReplayBuffer
         if not (isinstance(replay_buffer_class, type) and issubclass(replay_buffer_class, MultiTaskReplayBuffer)):
             raise ValueError("replay_buffer_class must be MultiTaskReplayBuffer or a subclass of it")
@@ -373,7 +410,7 @@ class ROSAC(OffPolicyAlgorithm):
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
-            learning_rate=defaults["learning_rate"] if learning_rate is None else learning_rate,
+            learning_rate=schedule_from_data(defaults["learning_rate"]) if learning_rate is None else learning_rate,
             buffer_size=buffer_size,
             learning_starts=defaults["learning_starts"] if learning_starts is None else learning_starts,
             batch_size=defaults["batch_size"] if batch_size is None else batch_size,

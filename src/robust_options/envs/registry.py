@@ -121,7 +121,8 @@ class EnvInfo:
             raise TypeError(f"description must be a string, got {type(self.description).__name__}")
 
     def settings(self, family: str) -> dict[str, Any] | None:
-        """A fresh copy of the paper's settings for ``family`` (``"rosac"``, ``"sac"``), or ``None``."""
+        """A fresh copy of the settings for ``family`` (the paper's ``"rosac"``, ``"sac"``; the
+        library's departures from them, ``"rosac_library"``), or ``None``."""
         values = self.hyperparameters.get(family)
         return None if values is None else copy.deepcopy(dict(values))
 
@@ -261,6 +262,17 @@ BUILTIN_ENVS: tuple[EnvInfo, ...] = (
         hyperparameters={
             # batch_size per subtask: 3 x 100, the paper's 300 in total.
             "rosac": dict(learning_rate=1e-2, ent_coef=0.05, batch_size=100, learning_starts=10_000, net_arch=[64, 64]),
+            # ROSAC's library defaults where they depart from the paper's: what the stability study
+            # (docs/rosac.md, Stability) found robust on every seed. The policy's options go to
+            # MultiTaskPolicy.
+            "rosac_library": dict(
+                subtask_timeouts="pessimistic",
+                batch_size=256,
+                learning_rate={"schedule": "linear", "start": 1e-2, "end": 1e-3, "end_fraction": 0.5},
+                critic_layer_norm=True,
+                target_actor=True,
+                deterministic_target_actor=True,
+            ),
             # Plain SAC with ROSAC's settings and total batch (3 subtasks x 100).
             "sac": dict(
                 learning_rate=1e-2,
