@@ -246,6 +246,13 @@ def test_evaluate_prints_a_table_and_writes_json(trained_runs, capsys, tmp_path)
     assert mcts["search"]["simulations"] == 12 and mcts["model"].endswith("model_100_steps.zip")
 
 
+def test_evaluate_s_progress_bar_leaves_its_output_clean(trained_runs, capsys):
+    """The bar draws on stderr: stdout starts with the result (it began with a blank line)."""
+    args = ["evaluate", str(trained_runs[0]), "--adversary", "random", "--length", "2", "--episodes", "4"]
+    code, stdout, _ = run_cli(args, capsys)
+    assert code == 0 and stdout.splitlines()[0].startswith(("sac from", "rosac from"))
+
+
 @pytest.mark.parametrize(
     ("extra", "message"),
     [

@@ -263,9 +263,13 @@ def _torch_settings(seed: int, sampled: bool, threads: int | None) -> Iterator[N
 
 def _progress(enabled: bool, total: int, desc: str) -> Any:
     # The bar SB3's learn(progress_bar=True) draws (tqdm's rich front end), so training and evaluation look alike.
+    # On stderr: rich's console on stdout left a blank line before the results printed there.
+    from rich.console import Console
+
+    options = {"console": Console(stderr=True)} if enabled else None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", TqdmExperimentalWarning)
-        return tqdm(total=total, desc=desc, unit="episode", disable=not enabled, leave=False)
+        return tqdm(total=total, desc=desc, unit="episode", disable=not enabled, leave=False, options=options)
 
 
 def evaluate(
