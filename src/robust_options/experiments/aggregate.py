@@ -123,30 +123,24 @@ def metric_at(curve: Mapping[str, np.ndarray] | None, metric: str, budget: int |
     return float(np.interp(budget, steps, values))
 
 
-def _statistics(values: Mapping[int, float | None]) -> dict[str, Any]:
-    """Over the seeds with a value: mean, std, n, and the IQM with its 95% interval (:func:`_add_iqm`)."""
+def _statistics(values: Mapping[int, float | None], *, iqm: bool = True) -> dict[str, Any]:
+    """Over the seeds with a value: mean, std, n and, with ``iqm``, rliable's interquartile mean and
+    95% interval (:func:`robust_options.eval.stats.iqm_interval`, the values in seed order)."""
     present = {seed: v for seed, v in values.items() if v is not None}
     data = np.array(list(present.values()), dtype=float)
+    point, interval = None, None
+    if iqm and present:
+        point, low, high = iqm_interval([present[seed] for seed in sorted(present)])
+        interval = [low, high]
     return {
         "mean": float(data.mean()) if len(data) else None,
         "std": float(data.std()) if len(data) else None,
-        "iqm": None,
-        "iqm_ci": None,
+        "iqm": point,
+        "iqm_ci": interval,
         "n": len(data),
         "seeds": sorted(present),
         "missing_seeds": sorted(seed for seed in values if values[seed] is None),
-        "_values": [present[seed] for seed in sorted(present)],
     }
-
-
-def _add_iqm(cells: Sequence[dict[str, Any]]) -> None:
-    """Fill each cell's ``iqm`` and ``iqm_ci`` from its seeds' values: rliable's IQM and 95% interval
-    (:func:`robust_options.eval.stats.iqm_interval`), each cell resampled on its own."""
-    for cell in cells:
-        values = cell.pop("_values")
-        if values:
-            iqm, low, high = iqm_interval(values)
-            cell["iqm"], cell["iqm_ci"] = iqm, [low, high]
 
 
 def summarise(
@@ -175,9 +169,8 @@ def summarise(
             for budget in budgets
         }
         final = {metric: _statistics({s: metric_at(c, metric, None) for s, c in by_seed.items()}) for metric in metrics}
-        _add_iqm([*(cell for cells in at_budgets.values() for cell in cells.values()), *final.values()])
-        final["timesteps"] = _statistics({s: metric_at(c, "timesteps", None) for s, c in by_seed.items()})
-        final["timesteps"].pop("_values")  # where the runs ended: no IQM
+        # Where the runs ended: no IQM.
+        final["timesteps"] = _statistics({s: metric_at(c, "timesteps", None) for s, c in by_seed.items()}, iqm=False)
         summary[method] = {"budgets": at_budgets, "final": final}
     return summary
 
@@ -216,10 +209,8 @@ def _robustness_over_seeds(seeds: Mapping[str, dict[str, Any] | None]) -> dict[s
     runs = [value for value in seeds.values() if value is not None]
     late = {seed: value["late_mean"] if value else None for seed, value in seeds.items()}
     reached = [value for value in runs if value["first_reaching"] is not None]
-    late_mean = _statistics({int(seed): value for seed, value in late.items()})
-    _add_iqm([late_mean])
     return {
-        "late_mean": late_mean,
+        "late_mean": _statistics({int(seed): value for seed, value in late.items()}),
         "seeds_reaching": len(reached),
         "seeds_evaluated": len(runs),
         "worst_after_reaching": min((value["worst_after_reaching"] for value in reached), default=None),

@@ -108,16 +108,23 @@ def _scaled(value: int, scale: float) -> int:
     return max(1, round(scaled))
 
 
+def _registry_defaults(algo: str, env_id: str) -> dict[str, Any]:
+    """The hyperparameters the registry gives ``algo`` on ``env_id`` (what ``run.json`` records beside the plan's)."""
+    from robust_options.algos.registry import get_algorithm
+    from robust_options.experiments.spec import _registered_algorithms
+
+    _registered_algorithms()
+    return get_algorithm(algo).hyperparameters(env_id)
+
+
 def _default_value(algo: str, env_id: str, name: str) -> Any:
     """The value the registry (or, failing that, the constructor's signature) gives ``name``."""
     import inspect
 
     from robust_options.algos.registry import get_algorithm
-    from robust_options.experiments.spec import _registered_algorithms
 
-    _registered_algorithms()
+    defaults = _registry_defaults(algo, env_id)
     algorithm = get_algorithm(algo)
-    defaults = algorithm.hyperparameters(env_id)
     if name in defaults:
         return defaults[name]
     nonlocals = inspect.getclosurevars(algorithm.make).nonlocals
@@ -190,6 +197,7 @@ def plan(
     runs = []
     for seed in range(spec.seeds if seeds is None else seeds):
         for method in chosen:
+            cpus = threads or method.cpus
             variants = ["library", "paper"] if settings == "both" else [settings]
             if not method.paper:
                 variants = ["library"]  # the paper's conditions are the library's: one run serves both
@@ -213,14 +221,13 @@ def plan(
                     mcts_simulations=evaluation.mcts_simulations,
                     mcts_parallel=evaluation.mcts_parallel,
                     checkpoint_freq=None if checkpoint_freq is None else _scaled(checkpoint_freq, scale),
-                    threads=threads or method.cpus,
+                    threads=cpus,
                     progress=False,
                     verbose=0,
                     tensorboard=None,
                     out=str(out / "runs" / key / f"seed{seed}"),
                     command=list(command or ["robust-options", "reproduce", spec.name]),
                 )
-                cpus = threads or method.cpus
                 runs.append(PlannedRun(method.name, variant, key, label, method.algo, seed, cpus, config))
     return runs
 
@@ -240,11 +247,7 @@ def check_finished(run: PlannedRun) -> None:
     planned = dict(run.config["hyperparameters"])
     # run.json holds the values the run was built with, the registry's defaults among them: one the
     # plan leaves to its default (a warm-up --scale-step-hyperparameters once scaled) is compared too.
-    from robust_options.algos.registry import get_algorithm
-    from robust_options.experiments.spec import _registered_algorithms
-
-    _registered_algorithms()
-    defaults = get_algorithm(run.algo).hyperparameters(run.config["env"])
+    defaults = _registry_defaults(run.algo, run.config["env"])
     for name in recorded_hyperparameters.keys() - planned.keys():
         if name in defaults:
             planned[name] = defaults[name]
