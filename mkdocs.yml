@@ -2,6 +2,8 @@ site_name: robust-options
 site_description: Robust options that compose under any adversarial task (ROSAC, AROSAC; ICML 2023)
 docs_dir: docs
 strict: true
+exclude_docs: |
+  _ext/
 
 theme:
   name: material
@@ -42,6 +44,8 @@ plugins:
         python:
           paths: [src]
           options:
+            extensions:
+              - docs/_ext/sphinx_roles.py:SphinxRoles
             docstring_style: google
             show_source: false
             show_root_heading: true

@@ -212,4 +212,35 @@ def test_the_site_builds_strictly(tmp_path):
         timeout=300,
     )
     assert completed.returncode == 0, completed.stderr[-3000:]
-    assert (tmp_path / "site" / "api" / "index.html").is_file()
+    api = (tmp_path / "site" / "api" / "index.html").read_text(encoding="utf-8")
+    # The docstrings' Sphinx roles became links (docs/_ext/sphinx_roles.py), none is printed as written.
+    assert not re.search(r":(class|func|meth|attr|mod|data|exc|obj):", api)
+    link = r'<a class="autorefs autorefs-internal"[^>]*href="#robust_options\.algos\.rosac\.PolicySnapshot"'
+    assert re.search(link, api)
+    assert len(re.findall(r'class="autorefs autorefs-internal"', api)) > 200
+    assert "_init_setup_model" not in api  # SB3's private constructor argument is no part of the API
+    assert not (tmp_path / "site" / "_ext").exists()
+
+
+def test_sphinx_roles_resolve_from_the_docstring_s_scope_through_imports():
+    griffe = pytest.importorskip("griffe")
+    sys.path.insert(0, str(DOCS / "_ext"))
+    try:
+        roles = importlib.import_module("sphinx_roles")
+    finally:
+        sys.path.pop(0)
+    package = griffe.load("robust_options", search_paths=[str(DOCS.parent / "src")])
+    rosac = package["algos.rosac.ROSAC"]
+    # a class named from a method of another class in the same module
+    assert roles.resolve(package, rosac["exploration_adversary"], "EpsilonGreedyAdversary") == (
+        "robust_options.algos.rosac.EpsilonGreedyAdversary"
+    )
+    # an imported name, followed to where it is defined
+    assert roles.resolve(package, rosac, "MultiTaskPolicy") == "robust_options.algos.policies.MultiTaskPolicy"
+    assert roles.resolve(package, rosac, "torch.Generator") == "torch.Generator"  # outside: kept, shown as code
+    text = roles.rewrite("see :class:`~robust_options.algos.rosac.PolicySnapshot` and :meth:`learn`", package, rosac)
+    assert text == (
+        'see <autoref identifier="robust_options.algos.rosac.PolicySnapshot" optional><code>PolicySnapshot</code>'
+        '</autoref> and <autoref identifier="robust_options.algos.rosac.ROSAC.learn" optional><code>learn</code>'
+        "</autoref>"
+    )

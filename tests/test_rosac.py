@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import SubprocVecEnv
 
@@ -272,6 +273,39 @@ def test_training_installs_the_exploration_adversary():
     ablation.learn(20)
     assert ablation.adversary_epsilon == 1.0
     assert ablation.get_env().get_attr("adversary")[0].epsilon == 1.0
+
+
+def test_an_entropy_schedule_sets_every_subtask_s_weight_from_learn_s_progress_and_survives_save_load(tmp_path):
+    schedule = {"schedule": "linear", "start": 0.05, "end": 0.005, "end_fraction": 0.5}
+    model = ROSAC(
+        "MultiTaskPolicy",
+        "RobustRooms-v0",
+        seed=0,
+        learning_starts=10,
+        batch_size=8,
+        ent_coef=schedule,
+        policy_kwargs=dict(net_arch=[8]),
+    )
+    th.testing.assert_close(model.ent_coef_values(), th.full((3,), 0.05))
+    seen = []
+
+    class Record(BaseCallback):
+        def _on_step(self) -> bool:
+            seen.append((self.model._current_progress_remaining, float(self.model.ent_coef_values()[0])))
+            return True
+
+    model.learn(100, callback=Record())
+    # at each step the weight is SB3's LinearSchedule at the progress the last update ran at
+    for progress, weight in seen[12:]:
+        assert weight == pytest.approx(max(0.005, 0.05 - 0.045 * (1 - progress) / 0.5), rel=1e-5)
+    assert len({weight for _, weight in seen}) > 40
+    assert float(model.ent_coef_values()[0]) == pytest.approx(0.005)
+    model.save(tmp_path / "model.zip")
+    loaded = ROSAC.load(tmp_path / "model.zip")
+    assert loaded.ent_coef == schedule and loaded._ent_coef_schedule(1.0) == pytest.approx(0.05)
+    th.testing.assert_close(loaded.ent_coef_values(), model.ent_coef_values())
+    with pytest.raises(ValueError, match="ent_coef as a schedule"):
+        ROSAC("MultiTaskPolicy", "RobustRooms-v0", ent_coef={"schedule": "cosine"})
 
 
 # ----------------------------------------------------------------------------- SB3 API

@@ -42,13 +42,14 @@ from torch import nn
 from torch.autograd.graph import increment_version
 from torch.optim import optimizer as torch_optimizer
 
-from robust_options._validation import boolean, layer_sizes, non_negative, positive_int, probability
+from robust_options._validation import boolean, layer_sizes, non_negative, positive, positive_int, probability
 
 __all__ = [
     "PRECISIONS",
     "MultiTaskActor",
     "MultiTaskCritic",
     "MultiTaskPolicy",
+    "ObservationNormalizer",
     "StackedLinear",
     "StackedMLP",
     "check_precision",
@@ -259,6 +260,66 @@ def _gaussian_sample(
     return noise, mean + log_std.exp() * noise
 
 
+class ObservationNormalizer(nn.Module):
+    """Running mean and variance of the inner observations' features, and the normalisation they give.
+
+    ``forward`` maps features ``x`` to ``clip((x - mean) / sqrt(var + epsilon), -clip, clip)``, as SB3's
+    ``VecNormalize`` does to observations; :meth:`update` folds a batch into the statistics (the
+    parallel-variance formula of SB3's ``RunningMeanStd``, in float64). Living in the policy, the
+    statistics reach every place that evaluates it on raw observations (acting, the critic target,
+    the post-jump candidates, the exploration adversary, evaluation and its copies in subprocesses)
+    and are saved in the model's zip with the weights.
+    """
+
+    mean: th.Tensor
+    var: th.Tensor
+    count: th.Tensor
+    shift: th.Tensor
+    scale: th.Tensor
+
+    def __init__(self, features_dim: int, clip: float = 10.0, epsilon: float = 1e-8) -> None:
+        super().__init__()
+        self.features_dim = positive_int(features_dim, "features_dim")
+        self.clip = positive(clip, "clip")
+        self.epsilon = positive(epsilon, "epsilon")
+        self.register_buffer("mean", th.zeros(self.features_dim, dtype=th.float64))
+        self.register_buffer("var", th.ones(self.features_dim, dtype=th.float64))
+        self.register_buffer("count", th.tensor(1e-4, dtype=th.float64))  # RunningMeanStd's prior weight
+        # float32 copies for forward, recomputed on update and load rather than on every call
+        self.register_buffer("shift", th.zeros(self.features_dim), persistent=False)
+        self.register_buffer("scale", th.ones(self.features_dim), persistent=False)
+        self.register_load_state_dict_post_hook(lambda module, _keys: module._refresh())
+        self._refresh()
+
+    def _refresh(self) -> None:
+        self.shift.copy_(self.mean)
+        self.scale.copy_(th.rsqrt(self.var + self.epsilon))
+
+    @th.no_grad()
+    def update(self, features: th.Tensor | np.ndarray) -> None:
+        """Fold a batch of features (``(N, d)``, or ``N`` observations of ``d`` numbers each) into the statistics."""
+        batch = th.as_tensor(features).detach().reshape(-1, self.features_dim).to(self.mean.device, th.float64)
+        if batch.shape[0] == 0:
+            return
+        batch_mean = batch.mean(dim=0)
+        batch_var = batch.var(dim=0, unbiased=False)
+        batch_count = batch.shape[0]
+        delta = batch_mean - self.mean
+        total = self.count + batch_count
+        self.mean += delta * batch_count / total
+        m2 = self.var * self.count + batch_var * batch_count + delta.square() * self.count * batch_count / total
+        self.var.copy_(m2 / total)
+        self.count.copy_(total)
+        self._refresh()
+
+    def forward(self, features: th.Tensor) -> th.Tensor:
+        """The normalised, clipped features."""
+        return ((features - self.shift) * self.scale).clamp(-self.clip, self.clip)
+
+    def extra_repr(self) -> str:
+        return f"features_dim={self.features_dim}, clip={self.clip}, epsilon={self.epsilon}"
+
+
 class MultiTaskActor(BasePolicy):
     """One squashed-Gaussian policy per subtask (SAC's actor, stacked over K subtasks).
 
@@ -270,7 +331,11 @@ class MultiTaskActor(BasePolicy):
         action_space: a ``Box``.
         net_arch: the hidden layer sizes.
         activation_fn: activation between layers.
+        normalize_observations: normalise the (Box) inner observations by their running mean and
+            variance (:class:`ObservationNormalizer`, ``observation_normalizer``) before any layer.
     """
+
+    observation_normalizer: ObservationNormalizer | None
 
     def __init__(
         self,
@@ -278,6 +343,7 @@ class MultiTaskActor(BasePolicy):
         action_space: spaces.Box,
         net_arch: list[int],
         activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_observations: bool = False,
     ) -> None:
         check_multitask_spaces(observation_space, action_space)
         super().__init__(observation_space, action_space, squash_output=True, normalize_images=False)
@@ -286,6 +352,13 @@ class MultiTaskActor(BasePolicy):
         self.num_subtasks = int(cast(spaces.Discrete, observation_space["subtask"]).n)
         self.inner_space = observation_space["observation"]
         self.features_dim = get_flattened_obs_dim(self.inner_space)
+        self.normalize_observations = boolean(normalize_observations, "normalize_observations")
+        if self.normalize_observations and not isinstance(self.inner_space, spaces.Box):
+            raise ValueError(
+                "normalize_observations: only Box inner observations are normalised, got "
+                f"{type(self.inner_space).__name__} (its one-hot features need none)"
+            )
+        self.observation_normalizer = ObservationNormalizer(self.features_dim) if self.normalize_observations else None
         action_dim = int(np.prod(action_space.shape))
         self.latent = StackedMLP(self.num_subtasks, self.features_dim, self.net_arch, None, activation_fn)
         width = self.latent.out_features
@@ -295,17 +368,25 @@ class MultiTaskActor(BasePolicy):
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.pop("normalize_images", None)  # fixed to False: inner observations are not images
-        data.update(net_arch=self.net_arch, activation_fn=self.activation_fn)
+        data.update(
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            normalize_observations=self.normalize_observations,
+        )
         return data
 
     def features(self, observation: th.Tensor) -> th.Tensor:
-        """Float features ``(..., d)`` from raw inner observations (Discrete ones one-hot encoded)."""
+        """Float features ``(..., d)`` from raw inner observations (Discrete ones one-hot encoded; normalised
+        with ``normalize_observations``)."""
         # A flattenable inner space (Box, Discrete, ...): it has a shape and preprocesses to one tensor.
         inner_shape = cast("tuple[int, ...]", self.inner_space.shape)
         lead = observation.shape[: observation.dim() - len(inner_shape)]
         flat = observation.reshape(-1, *inner_shape)
         features = cast(th.Tensor, preprocess_obs(flat, self.inner_space, normalize_images=False))
-        return features.float().reshape(*lead, self.features_dim)
+        features = features.float().reshape(-1, self.features_dim)
+        if self.observation_normalizer is not None:
+            features = self.observation_normalizer(features)
+        return features.reshape(*lead, self.features_dim)
 
     def route(self, observation: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         """Stacked features ``(K, N, d)`` of a batch of Dict observations and their subtask indices ``(N,)``."""
@@ -447,6 +528,11 @@ class MultiTaskPolicy(BasePolicy):
             unchanged, since it is a copy of the actors (no draw from torch's generator) that
             only acts deterministically. Refused with ``deterministic_target_actor``: one actor
             gives the deterministic actions.
+        normalize_observations: normalise the (Box) inner observations by their running mean and
+            variance before every network (one :class:`ObservationNormalizer`, shared by the actors
+            and so by the critics, which read the actor's features). ROSAC updates it from every
+            observation it collects; candidates after a jump are normalised like any observation.
+            The statistics are part of ``state_dict`` and so of the saved model.
     """
 
     actor: MultiTaskActor
@@ -471,6 +557,7 @@ class MultiTaskPolicy(BasePolicy):
         target_actor: bool = False,
         deterministic_target_actor: bool = False,
         acting_actor_tau: float | None = None,
+        normalize_observations: bool = False,
     ) -> None:
         check_multitask_spaces(observation_space, action_space)
         if use_sde:
@@ -508,7 +595,8 @@ class MultiTaskPolicy(BasePolicy):
         self.inner_space = observation_space["observation"]
         self.features_dim = get_flattened_obs_dim(self.inner_space)
         self.action_dim = int(np.prod(action_space.shape))
-        self.actor = MultiTaskActor(observation_space, action_space, pi, activation_fn)
+        self.actor = MultiTaskActor(observation_space, action_space, pi, activation_fn, normalize_observations)
+        self.normalize_observations = self.actor.normalize_observations
         critics = [
             MultiTaskCritic(
                 self.num_subtasks,
@@ -527,8 +615,11 @@ class MultiTaskPolicy(BasePolicy):
         self.critic_target.train(False)  # as SB3's SAC: the target is only ever evaluated
         self.actor_target = None
         if self.target_actor:
-            self.actor_target = MultiTaskActor(observation_space, action_space, pi, activation_fn)
+            self.actor_target = MultiTaskActor(
+                observation_space, action_space, pi, activation_fn, normalize_observations
+            )
             self.actor_target.load_state_dict(self.actor.state_dict())
+            self.actor_target.observation_normalizer = self.actor.observation_normalizer
             self.actor_target.requires_grad_(False)
             self.actor_target.set_training_mode(False)
         self.actor_acting = None
@@ -536,6 +627,7 @@ class MultiTaskPolicy(BasePolicy):
             # A copy, not a new build: building would draw initial weights from torch's
             # generator and so change every later draw of the training.
             self.actor_acting = copy.deepcopy(self.actor)
+            self.actor_acting.observation_normalizer = self.actor.observation_normalizer
             self.actor_acting.requires_grad_(False)
             self.actor_acting.set_training_mode(False)
         if optimizer_class is th.optim.Adam and not {"fused", "foreach"} & set(self.optimizer_kwargs):
@@ -569,8 +661,14 @@ class MultiTaskPolicy(BasePolicy):
             target_actor=self.target_actor,
             deterministic_target_actor=self.deterministic_target_actor,
             acting_actor_tau=self.acting_actor_tau,
+            normalize_observations=self.normalize_observations,
         )
         return data
+
+    @property
+    def observation_normalizer(self) -> ObservationNormalizer | None:
+        """The running observation statistics every network reads through (``normalize_observations``)."""
+        return self.actor.observation_normalizer
 
     @property
     def value_actor(self) -> MultiTaskActor:

@@ -250,7 +250,9 @@ class ROSAC(OffPolicyAlgorithm):
         batch_size: **per subtask**: a gradient step uses ``K * batch_size`` rows.
         learning_starts: SB3's; ``None`` as ``learning_rate``.
         ent_coef: a float, ``"auto"``/``"auto_<init>"`` (tuned per subtask, towards
-            ``target_entropy``), or a sequence of K floats.
+            ``target_entropy``), a sequence of K floats, or a schedule written as data
+            (``{"schedule": "linear", "start": 0.05, "end": 0.005, "end_fraction": 0.5}``: every
+            subtask's coefficient follows it over ``learn``'s progress, as the learning rate does).
         adversary_epsilon: exploration of the training adversary (0.15; 1.0 is ROSAC_a).
         relabel: ``"auto"`` (on where the env offers ``subtask_functions`` and its rewards agree
             with them; see the module docstring), ``True`` or ``False``.
@@ -299,7 +301,10 @@ class ROSAC(OffPolicyAlgorithm):
             ``acting_actor_tau`` (a slower average of the actor gives them). Those the env's
             defaults set (:data:`POLICY_DEFAULTS`; Rooms: LayerNorm and the averaged actor, acting)
             fill what ``policy_kwargs`` leaves out; the averaged actor's three options are filled
-            only if none is given.
+            only if none is given. ``normalize_observations=True`` normalises observations by
+            running statistics kept in the policy (updated from every collected step, saved with
+            the model); this is ROSAC's ``VecNormalize``, which it refuses since candidate
+            observations and relabelling bypass a VecEnv wrapper.
 
     Training statistics, per subtask (``train/<key>/<subtask>``) and averaged (``train/<key>``):
     ``critic_loss``, ``actor_loss``, ``ent_coef`` (and ``ent_coef_loss``), ``q_abs_max`` and
@@ -372,7 +377,9 @@ class ROSAC(OffPolicyAlgorithm):
         gamma = discount(gamma, "gamma")
         tau = probability(tau, "tau", open_low=True)
         target_update_interval = positive_int(target_update_interval, "target_update_interval")
-        if ent_coef is not None:  # refused before the networks are built; _setup_model reads it
+        if isinstance(ent_coef, dict):  # refused before the networks are built; _setup_model reads it
+            schedule_from_data(ent_coef, "ent_coef")
+        elif ent_coef is not None:
             entropy_coefficient(ent_coef, "ent_coef", allow_sequence=True)
         target_entropy = check_target_entropy(target_entropy, "target_entropy")
         if relabel not in ("auto", True, False):
@@ -450,7 +457,13 @@ class ROSAC(OffPolicyAlgorithm):
         """Take K, subtask names, successors and the relabelling functions from the env."""
         check_multitask_spaces(self.observation_space, self.action_space)
         if self._vec_normalize_env is not None:
-            raise ValueError("env: ROSAC does not support VecNormalize (candidate observations are unnormalised)")
+            raise ValueError(
+                "env: ROSAC does not take VecNormalize (it would leave the candidate observations after "
+                "a jump and the replay buffer's relabelling unnormalised); pass "
+                "policy_kwargs={'normalize_observations': True} for running statistics kept in the "
+                "policy, or wrap the Gymnasium env in robust_options.envs.TransformMultiTaskObservation "
+                "for a fixed transform"
+            )
         try:
             self.subtask_names = tuple(env.get_attr("subtasks", indices=[0])[0])
             self.successors = np.asarray(env.get_attr("successors", indices=[0])[0], dtype=bool)
@@ -510,8 +523,16 @@ class ROSAC(OffPolicyAlgorithm):
         k = self.num_subtasks
         self.log_ent_coef = None
         self.ent_coef_optimizer = None
-        # The one parse of ent_coef's forms ("auto", "auto_<init>", a number, K numbers) is the shared rule's.
-        initial = entropy_coefficient(self.ent_coef, "ent_coef", allow_sequence=True)
+        # The one parse of ent_coef's forms ("auto", "auto_<init>", a number, K numbers) is the shared rule's;
+        # a schedule written as data starts at its start value and is followed in train().
+        self._ent_coef_schedule = (
+            schedule_from_data(self.ent_coef, "ent_coef") if isinstance(self.ent_coef, dict) else None
+        )
+        initial = (
+            self._ent_coef_schedule(1.0)
+            if self._ent_coef_schedule is not None
+            else entropy_coefficient(self.ent_coef, "ent_coef", allow_sequence=True)
+        )
         if isinstance(self.ent_coef, str):  # tuned per subtask, from the initial value
             self.log_ent_coef = th.full((k,), float(np.log(initial)), device=self.device).requires_grad_(True)
             self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1))
@@ -600,6 +621,8 @@ class ROSAC(OffPolicyAlgorithm):
         if self.ent_coef_optimizer is not None:
             optimizers.append(self.ent_coef_optimizer)
         self._update_learning_rate(optimizers)
+        if self._ent_coef_schedule is not None:
+            self.ent_coef_tensor.fill_(float(self._ent_coef_schedule(self._current_progress_remaining)))
 
         stats: dict[str, list[th.Tensor]] = {key: [] for key in TRAIN_STATISTICS}
         critic_params = list(self.critic.parameters())
@@ -771,6 +794,10 @@ class ROSAC(OffPolicyAlgorithm):
     ) -> None:
         if self.subtask_functions is not None:
             self._check_relabelled_rewards(buffer_action, new_obs, reward, dones, infos)
+        normalizer = self.policy.observation_normalizer
+        if normalizer is not None:
+            # The buffer keeps raw observations (relabelling reads them); the policy normalises.
+            normalizer.update(np.asarray(cast("dict[str, np.ndarray]", new_obs)["observation"], dtype=np.float64))
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
 
     def _check_relabelled_rewards(
@@ -876,7 +903,9 @@ class ROSAC(OffPolicyAlgorithm):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "actor", "critic", "critic_target", "_exploration_adversary"]
+        # _ent_coef_schedule: _setup_model rebuilds it from ent_coef (data) on load.
+        excluded = ["actor", "critic", "critic_target", "_exploration_adversary", "_ent_coef_schedule"]
+        return [*super()._excluded_save_params(), *excluded]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         # SAC's layout: the policy, both optimisers and the entropy coefficient(s) (tuned or fixed).

@@ -40,6 +40,7 @@ _LAZY_EXPORTS = {
     "random_finite_mdp": "finite",
     "OptionsView": "game",
     "SubtaskMDP": "wrappers",
+    "TransformMultiTaskObservation": "wrappers",
 }
 
 __all__ = [

@@ -266,7 +266,8 @@ def check_determinism(env: gym.Env, policy: Policy | None = None, seed: int = 0,
 
 def check_subtask_functions(env: gym.Env, policy: Policy | None = None, seed: int = 0, steps: int = 500) -> None:
     """Where ``subtask_functions`` is offered: its reward, completion and jump agree with the env's steps."""
-    functions = get_multitask_env(env).subtask_functions
+    # Read through the wrappers, as the algorithms do (a transform wrapper offers its own).
+    functions = env.get_wrapper_attr("subtask_functions")
     if functions is None:
         return
     k = get_multitask_env(env).num_subtasks

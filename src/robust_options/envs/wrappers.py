@@ -1,4 +1,12 @@
-"""The subtask MDP ``M_sigma^V`` (paper, Section 3.1) over any multi-task env.
+"""Wrappers over multi-task envs: the subtask MDP ``M_sigma^V`` and a transform of every observation.
+
+:class:`TransformMultiTaskObservation` applies one function to every inner observation the env
+hands out: the step's, the candidates after a jump, the completion observation, the training
+adversary's view, and (given the inverse) the relabelling functions'. Gymnasium's own observation
+wrappers transform the step's observation only, which would train on one view of the states and
+value jumps on another.
+
+The subtask MDP ``M_sigma^V`` (paper, Section 3.1) over any multi-task env.
 
 Given a multi-task env, a subtask ``sigma`` and a value estimate ``V``, :class:`SubtaskMDP`
 behaves like the env in ``sigma`` until ``F_sigma`` is reached, and then ends. The paper's
@@ -39,6 +47,7 @@ min over allowed successors of V).
 from __future__ import annotations
 
 import copy
+import dataclasses
 from collections.abc import Iterable
 from typing import Any, cast
 
@@ -46,9 +55,16 @@ import gymnasium as gym
 import numpy as np
 
 from robust_options._validation import discount, probability
-from robust_options.envs.core import get_multitask_env, parse_subtask, require_naive_start
+from robust_options.envs.core import (
+    Adversary,
+    AdversaryContext,
+    SubtaskFunctions,
+    get_multitask_env,
+    parse_subtask,
+    require_naive_start,
+)
 
-__all__ = ["BONUSES", "STARTS", "SubtaskMDP", "min_successor_value"]
+__all__ = ["BONUSES", "STARTS", "SubtaskMDP", "TransformMultiTaskObservation", "min_successor_value"]
 
 BONUSES = ("robust", "plain")
 STARTS = ("env", "naive")
@@ -237,3 +253,169 @@ class SubtaskMDP(gym.Wrapper):
             f"SubtaskMDP({self.env!r}, subtask={self.multitask.subtasks[self.subtask]!r}, bonus={self.bonus!r}, "
             f"start={self.start!r}, |D|={len(self.initial_states)})"
         )
+
+
+class _TransformedAdversary(Adversary):
+    """An adversary shown the transformed candidate observations (what the options see)."""
+
+    def __init__(self, adversary: Adversary, wrapper: TransformMultiTaskObservation) -> None:
+        self.adversary = adversary
+        self.wrapper = wrapper
+
+    def choose(self, context: AdversaryContext) -> int:
+        """The wrapped adversary's choice on the transformed context."""
+        candidates = self.wrapper.transform(context.candidate_observations, lead=1)
+        return self.adversary.choose(dataclasses.replace(context, candidate_observations=candidates))
+
+    def __repr__(self) -> str:
+        return f"{self.adversary!r} (on transformed observations)"
+
+
+class _TransformedFunctions:
+    """The env's relabelling functions on transformed observations: inverse in, transform out."""
+
+    def __init__(self, functions: SubtaskFunctions, wrapper: TransformMultiTaskObservation) -> None:
+        self.functions = functions
+        self.wrapper = wrapper
+
+    def _raw(self, observation: np.ndarray) -> np.ndarray:
+        return self.wrapper.untransform(np.asarray(observation))
+
+    def reward(
+        self,
+        observation: np.ndarray,
+        action: np.ndarray,
+        next_observation: np.ndarray,
+        crashed: np.ndarray,
+        subtask: np.ndarray | int,
+    ) -> np.ndarray:
+        """The env's reward, from the raw observations behind the transformed ones."""
+        return self.functions.reward(self._raw(observation), action, self._raw(next_observation), crashed, subtask)
+
+    def is_complete(self, observation: np.ndarray, subtask: np.ndarray | int) -> np.ndarray:
+        """Completion, from the raw observations."""
+        return self.functions.is_complete(self._raw(observation), subtask)
+
+    def jump(
+        self, observation: np.ndarray, completed_subtask: np.ndarray | int, next_subtask: np.ndarray | int
+    ) -> np.ndarray:
+        """The transformed observation after the jump from the raw one."""
+        jumped = np.asarray(self.functions.jump(self._raw(observation), completed_subtask, next_subtask))
+        return self.wrapper.transform(jumped, lead=jumped.ndim - len(self.wrapper.inner_shape(raw=True)))
+
+
+class TransformMultiTaskObservation(gym.Wrapper):
+    """Apply ``func`` to every inner observation of a multi-task env, candidates after a jump included.
+
+    Use it for a fixed transform of the observations (scaling the F1/10th LiDAR, clipping,
+    selecting features); ROSAC's running normalisation is ``policy_kwargs={"normalize_observations":
+    True}``. The step's and reset's ``observation["observation"]``, ``info["candidate_observations"]``
+    (row by row), ``info["completion_observation"]``, :meth:`current_observation`,
+    :meth:`choose_next_subtask`'s observation and the candidates an adversary installed with
+    :meth:`set_adversary` sees (ROSAC's exploration adversary values them with the policy) are all
+    transformed, so the critic target, the adversary and acting read one view of the states.
+
+    Relabelling recomputes rewards, completions and jumps from stored observations, which are
+    transformed: with ``inverse`` (raw observations from transformed ones) :attr:`subtask_functions`
+    computes them from the raw observations and transforms the jumps; without it the wrapper
+    offers no relabelling functions (``None``), and ROSAC trains each option on its own steps.
+
+    Args:
+        env: a multi-task env (any wrappers around a :class:`~robust_options.envs.core.MultiTaskEnv`).
+        func: maps an array of inner observations with any leading axes, ``(..., *shape)``, to
+            ``(..., *observation_space.shape)``, row by row (numpy's elementwise operations do).
+        observation_space: the space of the transformed inner observations (a ``Box``).
+        inverse: maps transformed observations back to raw ones, the same way (optional).
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        func: Any,
+        observation_space: gym.spaces.Box,
+        inverse: Any = None,
+    ) -> None:
+        super().__init__(env)
+        self.multitask = get_multitask_env(env)
+        if not callable(func):
+            raise TypeError(f"func must be callable, got {type(func).__name__}")
+        if inverse is not None and not callable(inverse):
+            raise TypeError(f"inverse must be callable or None, got {type(inverse).__name__}")
+        if not isinstance(observation_space, gym.spaces.Box):
+            raise TypeError(f"observation_space must be a gymnasium.spaces.Box, got {type(observation_space).__name__}")
+        self.func, self.inverse = func, inverse
+        outer = cast(gym.spaces.Dict, env.observation_space)
+        self._raw_space = outer["observation"]
+        self.observation_space = gym.spaces.Dict({"observation": observation_space, "subtask": outer["subtask"]})
+
+    def inner_shape(self, raw: bool = False) -> tuple[int, ...]:
+        """The shape of one inner observation, transformed (or ``raw``)."""
+        space = self._raw_space if raw else cast(gym.spaces.Dict, self.observation_space)["observation"]
+        return tuple(space.shape or ())
+
+    def _apply(self, function: Any, name: str, observations: Any, lead: int, out: gym.spaces.Space) -> np.ndarray:
+        observations = np.asarray(observations)
+        result = np.asarray(function(observations), dtype=out.dtype)
+        expected = observations.shape[:lead] + tuple(out.shape or ())
+        if result.shape != expected:
+            raise ValueError(
+                f"{name} must map {observations.shape} observations to shape {expected}, got {result.shape}"
+            )
+        return result
+
+    def transform(self, observations: Any, lead: int = 0) -> np.ndarray:
+        """``func`` on raw inner observations with ``lead`` leading axes, checked against the space's shape."""
+        space = cast(gym.spaces.Dict, self.observation_space)["observation"]
+        return self._apply(self.func, "func", observations, lead, space)
+
+    def untransform(self, observations: np.ndarray) -> np.ndarray:
+        """``inverse`` on transformed inner observations (any leading axes)."""
+        if self.inverse is None:
+            raise ValueError("inverse: this wrapper was built without one, so raw observations cannot be recovered")
+        lead = observations.ndim - len(self.inner_shape())
+        return self._apply(self.inverse, "inverse", observations, lead, self._raw_space)
+
+    def _observation(self, observation: dict[str, Any]) -> dict[str, Any]:
+        return {**observation, "observation": self.transform(observation["observation"])}
+
+    def _info(self, info: dict[str, Any]) -> dict[str, Any]:
+        if "candidate_observations" not in info and "completion_observation" not in info:
+            return info
+        info = dict(info)
+        if "candidate_observations" in info:
+            info["candidate_observations"] = self.transform(info["candidate_observations"], lead=1)
+        if "completion_observation" in info:
+            info["completion_observation"] = self.transform(info["completion_observation"])
+        return info
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """The env's reset, transformed."""
+        observation, info = self.env.reset(seed=seed, options=options)
+        return self._observation(observation), self._info(info)
+
+    def step(self, action: Any):
+        """The env's step, transformed (observation and the completion's observations in ``info``)."""
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        return self._observation(observation), reward, terminated, truncated, self._info(info)
+
+    def set_adversary(self, adversary: Adversary | None) -> None:
+        """Install ``adversary`` in the env, shown transformed candidate observations."""
+        wrapped = None if adversary is None else _TransformedAdversary(adversary, self)
+        self.env.get_wrapper_attr("set_adversary")(wrapped)
+
+    def current_observation(self) -> dict[str, Any]:
+        """The env's current observation, transformed."""
+        return self._observation(self.env.get_wrapper_attr("current_observation")())
+
+    def choose_next_subtask(self, subtask: int | str) -> tuple[dict[str, Any], dict[str, Any]]:
+        """The env's ``choose_next_subtask``, its observation transformed."""
+        observation, info = self.env.get_wrapper_attr("choose_next_subtask")(subtask)
+        return self._observation(observation), info
+
+    @property
+    def subtask_functions(self) -> _TransformedFunctions | None:
+        """The env's relabelling functions on transformed observations (``None`` without ``inverse``)."""
+        functions = self.env.get_wrapper_attr("subtask_functions")
+        if functions is None or self.inverse is None:
+            return None
+        return _TransformedFunctions(functions, self)
