@@ -736,3 +736,76 @@ def test_parallel_step_without_the_active_agents_action_is_a_clear_error():
         par.step({OPTIONS: 1, "adversry": 0})  # a typo was ignored before
     par.step({OPTIONS: 1})  # the game is intact after the refusals
     assert par.unwrapped.agent_selection == ADVERSARY
+
+
+# ----------------------------------------------------------------------------- score actions
+def test_score_actions_pick_the_highest_scoring_allowed_subtask_ties_to_the_lowest_index():
+    game = StagewiseGame(ChainEnv(length=1), adversary_action="scores")
+    assert game.action_space(ADVERSARY) == spaces.Box(-1.0, 1.0, (3,), np.float32)
+    assert "action_mask" not in game.observation_space(ADVERSARY).spaces
+    game.reset(seed=0)
+    game.step(1)
+    turn = game.observe(ADVERSARY)
+    completed = int(turn["completed_subtask"])
+    assert turn["allowed_subtasks"][completed] == 0 and turn["allowed_subtasks"].sum() == 2
+    first, second = [s for s in range(3) if s != completed]
+    for bad in (np.zeros(2), np.array([0.0, np.nan, 0.0]), "b", None):
+        with pytest.raises(ValueError):
+            game.step(bad)
+    assert game.agent_selection == ADVERSARY and game.multitask_env.awaiting_adversary
+    scores = np.full(3, -1.0, dtype=np.float32)
+    scores[completed] = 1.0  # the masked subtask scores highest: it is passed over
+    scores[second] = 0.5
+    game.step(scores)
+    assert game.observe(OPTIONS)["subtask"] == second
+    game.step(1)
+    completed = int(game.observe(ADVERSARY)["completed_subtask"])
+    game.step(np.zeros(3, dtype=np.float32))  # a tie: the lowest allowed index
+    assert game.observe(OPTIONS)["subtask"] == min(s for s in range(3) if s != completed)
+
+
+@pytest.mark.parametrize("which", ["rooms", "chain"])
+def test_a_score_game_plays_as_the_index_game_whose_moves_its_scores_pick(which):
+    def build(adversary_action):
+        if which == "rooms":
+            return game_env(ROOMS, adversary_action=adversary_action), rooms_controller
+        return StagewiseGame(ChainEnv(), adversary_action=adversary_action), advance
+
+    index_game, options_policy = build("index")
+    index_log = play(index_game, options_policy, random_adversary(4), seed=5)
+    score_game, options_policy = build("scores")
+    pick = random_adversary(4)
+    score_log = play(
+        score_game,
+        options_policy,
+        lambda observation: score_game.unwrapped.adversary_move(pick({"action_mask": observation["allowed_subtasks"]})),
+        seed=5,
+    )
+    assert len(index_log) == len(score_log)
+    assert sum(entry["agent"] == ADVERSARY for entry in index_log) >= 3
+    for index_entry, score_entry in zip(index_log, score_log):
+        assert index_entry["agent"] == score_entry["agent"]
+        assert index_entry["rewards"] == score_entry["rewards"]
+        if index_entry["agent"] == OPTIONS:
+            assert data_equivalence(index_entry["observation"], score_entry["observation"])
+
+
+@pytest.mark.parametrize("mode", ["dict", "flat"])
+@pytest.mark.parametrize("env_id", [ROOMS, "RobustGridRooms-v0"])
+def test_pettingzoo_tests_pass_with_score_actions(env_id, mode):
+    api_test(game_env(env_id, observation_mode=mode, adversary_action="scores"), num_cycles=300)
+    parallel_api_test(parallel_env(env_id, observation_mode=mode, adversary_action="scores"), num_cycles=300)
+
+
+def test_options_view_answers_a_score_game_s_turns():
+    from robust_options.envs.game import OptionsView
+
+    view = OptionsView(raw_env(ROOMS, adversary_action="scores"))
+    observation, _ = view.reset(seed=0)
+    moves = 0
+    for _ in range(200):
+        observation, _, terminated, truncated, info = view.step(rooms_controller(observation))
+        moves += info.get("next_subtask") is not None
+        if terminated or truncated:
+            observation, _ = view.reset()
+    assert moves >= 3

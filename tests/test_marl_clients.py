@@ -15,6 +15,7 @@ from pettingzoo.test import api_test, parallel_api_test
 import robust_options  # noqa: F401  (registers the envs)
 from robust_options.envs.game import ADVERSARY, OPTIONS, parallel_env
 from robust_options.envs.game import env as game_env
+from rooms_controller import safe_action
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore:We recommend agents to be named:UserWarning"),
@@ -65,6 +66,29 @@ def test_supersuit_vector_env_runs_where_both_agents_act_discretely():
         observations, rewards, _, _, _ = vec.step(actions)
         assert observations.shape == (4, 246) and np.isfinite(rewards).all()
     vec.close()
+
+
+def test_supersuit_vector_env_runs_on_rooms_with_score_actions():
+    """With the adversary's scores, Rooms' Box options and the adversary pad to one Box: SuperSuit's vector env runs."""
+    ss = pytest.importorskip("supersuit")
+    game = parallel_env(ROOMS, observation_mode="flat", adversary_action="scores")
+    par = ss.pad_action_space_v0(ss.pad_observations_v0(game))
+    assert par.action_space(OPTIONS) == par.action_space(ADVERSARY)
+    vec = ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(par), 2, num_cpus=0, base_class="gymnasium")
+    observations, _ = vec.reset(seed=0)
+    assert observations.shape == (4, 12)  # 2 copies x 2 agents, padded to the adversary's 12 entries
+    rng = np.random.default_rng(0)
+    moves = 0
+    for _ in range(300):
+        actions = rng.uniform(-1, 1, (4, 3)).astype(np.float32)  # random scores for the adversary rows
+        for row in (0, 2):  # the options rows: the scripted controller, which completes subtasks
+            observation = {"observation": observations[row, :2], "subtask": int(np.argmax(observations[row, 2:5]))}
+            actions[row] = [*safe_action(observation), 0.0]  # the padded third entry is dropped
+        observations, rewards, _, _, infos = vec.step(actions)
+        assert observations.shape == (4, 12) and np.isfinite(rewards).all()
+        moves += sum(info.get("active_agent") == ADVERSARY for info in infos[1::2])
+    vec.close()
+    assert moves >= 4  # the adversary's turns came, and each random score vector was a legal move
 
 
 def test_skrl_mappo_trains_on_the_parallel_flat_game():

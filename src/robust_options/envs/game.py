@@ -62,6 +62,17 @@ observations and the one-hot completed subtask (the Dict's keys in sorted order)
 the adversary's legal moves are also in ``infos["adversary"]["action_mask"]`` (PettingZoo's
 convention for non-Dict observations; all zero outside its turn).
 
+Adversary actions: ``adversary_action="index"`` (the default) is the ``Discrete(K)`` move above; a
+move out of range or masked raises ``ValueError``. ``adversary_action="scores"`` makes it a
+``Box(-1, 1, (K,))`` of scores, and the move the allowed subtask with the highest score (the
+lowest index among ties), and the legal moves are named ``allowed_subtasks`` instead of
+``action_mask`` (in the Dict observation and in flat mode's ``infos``: PettingZoo's
+``action_mask`` marks a ``Discrete`` action to be sampled with it). Every action is legal, so
+trainers that need one kind of action space for both agents (SuperSuit's ``pad_action_space_v0``
+and vector envs, tianshou's ``PettingZooEnv``, parameter sharing) can play the game where the
+options act in a ``Box`` (Rooms, F1/10th), and trainers that never read the mask cannot make a
+masked move.
+
 State: ``state()`` is the global view, in both modes: the flattened observations of both agents,
 options first, in the ``Box`` ``state_space`` (the centralised critic's input of MAPPO-style
 trainers).
@@ -97,6 +108,7 @@ from robust_options.envs.core import (
 
 __all__ = [
     "ADVERSARY",
+    "ADVERSARY_ACTIONS",
     "OBSERVATION_MODES",
     "OPTIONS",
     "OptionsView",
@@ -110,6 +122,7 @@ __all__ = [
 OPTIONS = "options"
 ADVERSARY = "adversary"
 OBSERVATION_MODES = ("dict", "flat")
+ADVERSARY_ACTIONS = ("index", "scores")
 
 # reset() options that mean the same in the game as in the wrapped env.
 _FORWARDED_RESET_OPTIONS = ("initial_state", "initial_subtask", "max_subtasks")
@@ -156,6 +169,10 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
             ``None`` or the instance's own render mode.
         observation_mode: ``"dict"`` (Dict observations) or ``"flat"`` (flat ``Box`` observations,
             legal adversary moves also in ``infos``); see the module docstring.
+        adversary_action: ``"index"`` (``Discrete(K)``: the next subtask) or ``"scores"``
+            (``Box(-1, 1, (K,))``: a score per subtask; the move is the allowed subtask with the
+            highest score, the lowest index among ties), for trainers whose agents must share one
+            kind of action space (see the module docstring).
         **env_kwargs: keyword arguments for ``gymnasium.make`` (only with an env id).
     """
 
@@ -167,11 +184,17 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
         *,
         render_mode: str | None = None,
         observation_mode: str = "dict",
+        adversary_action: str = "index",
         **env_kwargs: Any,
     ) -> None:
         super().__init__()
         if observation_mode not in OBSERVATION_MODES:
             raise ValueError(f"observation_mode must be one of {OBSERVATION_MODES}, got {observation_mode!r}")
+        if adversary_action not in ADVERSARY_ACTIONS:
+            raise ValueError(f"adversary_action must be one of {ADVERSARY_ACTIONS}, got {adversary_action!r}")
+        self.adversary_action = adversary_action
+        # PettingZoo's "action_mask" means a Discrete action sampled with it; scores take no mask.
+        self._mask_key = "action_mask" if adversary_action == "index" else "allowed_subtasks"
         if isinstance(env, str):
             env = gym.make(env, render_mode=render_mode, **env_kwargs)
         elif isinstance(env, gym.Env):
@@ -215,7 +238,7 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
                 {
                     "completed_subtask": spaces.Discrete(k),
                     "candidate_observations": candidates,
-                    "action_mask": spaces.Box(0, 1, shape=(k,), dtype=np.int8),
+                    self._mask_key: spaces.Box(0, 1, shape=(k,), dtype=np.int8),
                 }
             ),
         }
@@ -227,7 +250,10 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
         state_space = spaces.flatten_space(self._state_parts)
         assert isinstance(state_space, spaces.Box)  # the parts are Box, Discrete and MultiDiscrete spaces
         self.state_space: spaces.Box = state_space
-        self.action_spaces = {OPTIONS: env.action_space, ADVERSARY: spaces.Discrete(k)}
+        adversary_space: spaces.Space = (
+            spaces.Discrete(k) if adversary_action == "index" else spaces.Box(-1.0, 1.0, (k,), np.float32)
+        )
+        self.action_spaces = {OPTIONS: env.action_space, ADVERSARY: adversary_space}
 
         # Episode state; reset() fills it in.
         self.agents: list[str] = []
@@ -338,7 +364,7 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
         if self.observation_mode == "flat":
             mask = self._adversary_turn[1] if self._adversary_turn is not None else None
             k = self._multitask.num_subtasks
-            self.infos[ADVERSARY]["action_mask"] = np.zeros(k, dtype=np.int8) if mask is None else mask.copy()
+            self.infos[ADVERSARY][self._mask_key] = np.zeros(k, dtype=np.int8) if mask is None else mask.copy()
 
     def _dict_observe(self, agent: str) -> dict[str, Any]:
         if agent == OPTIONS:
@@ -350,13 +376,13 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
             return {
                 "completed_subtask": np.int64(0),
                 "candidate_observations": _blank(space["candidate_observations"]),
-                "action_mask": np.zeros(k, dtype=np.int8),
+                self._mask_key: np.zeros(k, dtype=np.int8),
             }
         completed, mask, candidates = self._adversary_turn
         return {
             "completed_subtask": np.int64(completed),
             "candidate_observations": candidates.copy(),
-            "action_mask": mask.copy(),
+            self._mask_key: mask.copy(),
         }
 
     def step(self, action: Any) -> None:
@@ -414,15 +440,28 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
         self._set_infos(info, 1.0)
         self.agent_selection = OPTIONS
 
+    def adversary_move(self, subtask: int) -> Any:
+        """The adversary's action that picks ``subtask``: the index, or scores with its entry highest."""
+        if self.adversary_action == "index":
+            return subtask
+        scores = np.full(self._multitask.num_subtasks, -1.0, dtype=np.float32)
+        scores[subtask] = 1.0
+        return scores
+
     def _check_adversary_action(self, action: Any) -> int:
         assert self._adversary_turn is not None  # the adversary acts only on its turn
         completed, mask, _ = self._adversary_turn
         allowed = np.flatnonzero(mask).tolist()
         array = np.asarray(action)
+        k = self._multitask.num_subtasks
+        if self.adversary_action == "scores":
+            if array.shape != (k,) or not np.issubdtype(array.dtype, np.number) or not np.isfinite(array).all():
+                raise ValueError(f"adversary action must be {k} finite scores, one per subtask, got {action!r}")
+            # the highest-scoring allowed subtask; argmax keeps the lowest index among ties
+            return int(np.asarray(allowed)[np.argmax(array[allowed])])
         if array.size != 1 or not np.issubdtype(array.dtype, np.integer):
             raise TypeError(f"adversary action must be an integer subtask index, got {action!r}")
         subtask = int(array.reshape(()))
-        k = self._multitask.num_subtasks
         if not 0 <= subtask < k:
             raise ValueError(f"adversary action {subtask} is out of range [0, {k}); allowed next subtasks: {allowed}")
         if not mask[subtask]:
@@ -524,7 +563,7 @@ class OptionsView(gym.Env):
             del info["awaiting_adversary"]
             info["next_subtask"] = choice
             if game.agent_selection == ADVERSARY:
-                self.game.step(choice)
+                self.game.step(game.adversary_move(choice))
             else:
                 # The completion coincided with the end of the game: make the jump the env would make.
                 self.multitask_env.choose_next_subtask(choice)
