@@ -48,7 +48,12 @@ def test_yaml_holds_the_registry_settings_and_the_paper_budget(algo):
         assert entry.pop("policy") == "MultiTaskPolicy"
         if algo in ("arosac", "dagger", "naive"):
             assert entry.pop("backend") == spec["methods"][algo]["hyperparameters"]["backend"]
-        assert entry == ALGORITHMS[algo].hyperparameters(env_id)
+        expected = ALGORITHMS[algo].hyperparameters(env_id)
+        if isinstance(expected.get("learning_rate"), dict):
+            # a schedule rl-zoo3's yaml cannot write: left out, so the algorithm's default applies
+            assert "learning_rate" not in entry
+            expected.pop("learning_rate")
+        assert entry == expected
 
 
 def test_register_adds_the_algorithms_the_samplers_and_the_robust_callbacks():
@@ -93,12 +98,55 @@ def test_train_then_enjoy(tmp_path):
 
     model = ROSAC.load(run / "RobustRooms-v0.zip")
     assert model.num_timesteps == 300 and model.learning_starts == 100
-    assert model.lr_schedule(1.0) == 0.01 and model.batch_size == 100  # the yaml's Rooms settings
+    # the yaml's Rooms settings (the library's defaults; the learning rate is ROSAC's own schedule)
+    assert model.batch_size == 256 and model.subtask_timeouts == "pessimistic"
+    assert [model.lr_schedule(p) for p in (1.0, 0.0)] == pytest.approx([1e-2, 1e-3])
 
     out = _run(
         ["enjoy", "--algo", "rosac", "--env", "RobustRooms-v0", "-f", "logs", "-n", "60", "--no-render"], tmp_path
     )
     assert "Episode Reward" in out and "Mean reward" in out
+
+
+def test_robust_evaluations_reach_rl_zoo3_s_plots(tmp_path):
+    _run(
+        [
+            *("train", "--algo", "rosac", "--env", "RobustRooms-v0", "-n", "400", "-f", "logs", "--seed", "0"),
+            *("--eval-freq", "200", "--eval-episodes", "4", "--mcts-simulations", "4"),
+            *("-params", "learning_starts:100"),
+        ],
+        tmp_path,
+    )
+    log = np.load(tmp_path / "logs" / "rosac" / "RobustRooms-v0_1" / "evaluations.npz")
+    assert log["timesteps"].tolist() == [200, 400] and log["results"].shape == (2, 4)
+    plots = ["-a", "rosac", "-e", "RobustRooms-v0", "-f", "logs", "--no-display", "-o", "robust"]
+    done = subprocess.run(
+        [sys.executable, "-m", "rl_zoo3.plots.all_plots", *plots],
+        cwd=tmp_path,
+        env=dict(os.environ, MPLBACKEND="Agg"),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert (tmp_path / "robust.pkl").is_file()
+
+
+def test_a_run_too_short_to_update_is_warned_about(tmp_path):
+    done = subprocess.run(
+        [
+            *LAUNCHER,
+            "train",
+            *("--algo", "rosac", "--env", "RobustRooms-v0", "-n", "50", "-f", "logs", "--eval-freq", "-1"),
+        ],
+        cwd=tmp_path,
+        env=dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(Path(robust_options.__file__).parents[1])),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "warning: learning_starts=10000 >= --n-timesteps 50" in done.stderr
 
 
 def test_arosac_trains_with_robust_eval_freq_and_its_file_loads_in_robust_options(tmp_path):

@@ -18,7 +18,9 @@ per-algorithm yaml files. :func:`register` adds to it:
   evaluation (``EvalCallback``, which keeps ``best_model.zip``) score the probability of completing
   a whole task against the MCTS (default) or exhaustive adversary
   (:func:`robust_options.eval.evaluate`, ``--eval-episodes`` episodes), instead of the mean reward on
-  tasks the env draws at random. Other algorithms evaluate as rl-zoo3 always does.
+  tasks the env draws at random, and write them to ``evaluations.npz`` as SB3's ``EvalCallback``
+  does (each episode's task success as ``results``), so rl-zoo3's ``plots.all_plots`` draws the
+  robust success curve. Other algorithms evaluate as rl-zoo3 always does.
 
 The launcher runs rl-zoo3's own command lines after registering::
 
@@ -44,6 +46,8 @@ from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
 
+import numpy as np
+
 from robust_options._validation import positive_int
 
 __all__ = [
@@ -51,6 +55,7 @@ __all__ = [
     "RobustObjective",
     "config_path",
     "convert_robust_params",
+    "episode_outcomes",
     "main",
     "register",
     "robust_evaluation",
@@ -210,8 +215,42 @@ def _default_length(env_id: str) -> int:
     return int(default_task_length(env_id))
 
 
+def episode_outcomes(result: Any) -> tuple[list[float], list[int]]:
+    """Per episode of ``result`` (an ``EvaluationResult``): whether it completed the task (1/0), and the
+    subtasks it completed, from the failure counts by position (an episode failing at position ``p``
+    completed ``p``); successes first."""
+    completed = [int(result.length)] * int(result.successes)
+    for position, failures in enumerate(result.failures_by_position):
+        completed += [position] * int(failures)
+    if len(completed) != int(result.n_episodes):
+        raise ValueError(f"result: {len(completed)} episodes in its counts, {result.n_episodes} in n_episodes")
+    return [1.0 if n == int(result.length) else 0.0 for n in completed], completed
+
+
+def _save_evaluations(callback: Any, result: Any) -> None:
+    """Append ``result`` to the callback's ``evaluations.npz`` (SB3's ``EvalCallback`` file, where rl-zoo3's
+    plots read it): ``timesteps``, ``results`` (each episode's task success, 1/0: the score rl-zoo3's
+    ``all_plots`` averages), ``successes`` (the same, as booleans) and ``subtasks_completed``. SB3's
+    ``ep_lengths`` (env steps per episode) are not known per episode here and are left out."""
+    successes, completed = episode_outcomes(result)
+    callback.evaluations_timesteps.append(callback.num_timesteps)
+    callback.evaluations_results.append(successes)
+    callback.evaluations_successes.append([bool(s) for s in successes])
+    callback._robust_subtasks_completed = [*getattr(callback, "_robust_subtasks_completed", []), completed]
+    np.savez(
+        callback.log_path,
+        timesteps=callback.evaluations_timesteps,
+        results=callback.evaluations_results,
+        successes=callback.evaluations_successes,
+        subtasks_completed=callback._robust_subtasks_completed,
+    )
+
+
 def _record(callback: Any, result: Any) -> float:
-    """Log ``result`` where rl-zoo3 reads its evaluations; save the best model; its success rate."""
+    """Log ``result`` where rl-zoo3 reads its evaluations (the logger, ``evaluations.npz``); save the best
+    model; its success rate."""
+    if getattr(callback, "log_path", None) is not None:
+        _save_evaluations(callback, result)
     rate = float(result.success_rate)
     callback.last_mean_reward = rate
     callback.logger.record("eval/robust_success_rate", rate)
@@ -346,6 +385,26 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _learning_starts_warning(algo: str, env_id: str | None, n_timesteps: int, params: Sequence[str]) -> str | None:
+    """Why a ``train`` of ``n_timesteps`` with the shipped yaml would make no gradient update, or ``None``."""
+    import yaml
+
+    with open(config_path(algo)) as handle:
+        entry = dict(yaml.safe_load(handle).get(env_id or "", {}) or {})
+    for param in params:  # rl-zoo3's -params key:value overrides
+        key, _, value = str(param).partition(":")
+        if key == "learning_starts" and value.strip().lstrip("-").isdigit():
+            entry["learning_starts"] = int(value)
+    steps = n_timesteps if n_timesteps > 0 else entry.get("n_timesteps")
+    starts = entry.get("learning_starts")
+    if not isinstance(steps, int) or not isinstance(starts, int) or steps > starts:
+        return None
+    return (
+        f"learning_starts={starts} >= --n-timesteps {steps}: {algo} collects experience but makes no gradient "
+        f"update; add -params learning_starts:{max(steps // 10, 1)} (or train longer)"
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Register (:func:`register`), then run rl-zoo3's ``train`` or ``enjoy`` on the remaining arguments."""
     args, rest = _parser().parse_known_args(list(sys.argv[1:] if argv is None else argv))
@@ -363,10 +422,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     register()
     algo_parser = argparse.ArgumentParser(add_help=False)
     algo_parser.add_argument("--algo", default="ppo")
+    algo_parser.add_argument("--env", default=None)
     algo_parser.add_argument("--conf-file", "-conf", default=None)
+    algo_parser.add_argument("-n", "--n-timesteps", type=int, default=-1)
+    algo_parser.add_argument("-params", "--hyperparams", nargs="+", default=[])
     known, _ = algo_parser.parse_known_args(rest)
     if args.command == "train" and known.algo in ZOO_ALGORITHMS and known.conf_file is None:
         rest = [*rest, "--conf-file", config_path(known.algo)]
+        warning = _learning_starts_warning(known.algo, known.env, known.n_timesteps, known.hyperparams)
+        if warning is not None:
+            print(f"warning: {warning}", file=sys.stderr)
     sys.argv = [f"rl_zoo3 {args.command}", *rest]
     if args.command == "train":
         from rl_zoo3.train import train

@@ -1,10 +1,11 @@
 # rl-zoo3 hyperparameters of AROSAC (paper Algorithm 3), one entry per env.
 # The values are the library's paper settings (robust_options.envs.registry: paper, Appendix
-# "Experimental Details"; the authors' repository keyshor/rosac); n_timesteps is the paper's
-# training budget and backend the one the figure runs use (experiments/specs/*.toml).
+# "Experimental Details"; the authors' repository keyshor/rosac); n_timesteps is the reproduction's
+# budget (experiments/specs/*.toml: 350k on Rooms, the range of the paper's Figure 3; 1M on F1/10th)
+# and backend the one the figure runs use.
 # batch_size is per subtask.
 RobustRooms-v0:
-  n_timesteps: 500000
+  n_timesteps: 350000
   policy: MultiTaskPolicy
   backend: sequential
   learning_rate: 0.01
