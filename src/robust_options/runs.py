@@ -47,8 +47,9 @@ is refused); the zip and the buffer must be the very files saved with the state 
 SHA-256 it records), and the state file must be this run's (algorithm, env, seed and
 hyperparameters as ``run.json`` says). A damaged or foreign file is refused with its name.
 
-**Is a run alive?** ``train_run`` holds an exclusive ``flock`` on ``DIR/.lock`` while it runs; the
-operating system drops it when the process ends, however it ends. :func:`run_status` reads a
+**Is a run alive?** ``train_run`` holds an exclusive lock on ``DIR/.lock`` (``filelock``: an
+``flock`` on POSIX) while it runs; the operating system drops it when the process ends, however it
+ends. :func:`run_status` reads a
 ``running`` run whose lock is free as ``interrupted`` (the process died without saying so).
 """
 
@@ -73,6 +74,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+import filelock
 import numpy as np
 
 from robust_options._io import atomic_write, is_temporary, remove_temporaries, save_model_atomic, write_json_atomic
@@ -259,39 +261,30 @@ def _read_run_json(out: Path) -> dict[str, Any] | None:
 
 
 def _lock_is_held(out: Path) -> bool:
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - not POSIX: trust run.json
-        return True
     path = out / _LOCK_NAME
     if not path.exists():
         return False
-    with open(path, "a") as handle:
-        try:
-            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            return True
-        fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+    lock = filelock.FileLock(path, timeout=0)
+    try:
+        lock.acquire()
+    except filelock.Timeout:
+        return True
+    lock.release()
     return False
 
 
 @contextlib.contextmanager
 def _run_lock(out: Path) -> Iterator[None]:
     """Hold ``DIR/.lock`` exclusively for the block (see :func:`run_status`)."""
+    lock = filelock.FileLock(out / _LOCK_NAME, timeout=0)
     try:
-        import fcntl
-    except ImportError:  # pragma: no cover
+        lock.acquire()
+    except filelock.Timeout:
+        raise RunFolderError(f"out: another process is training in {out}") from None
+    try:
         yield
-        return
-    with open(out / _LOCK_NAME, "a") as handle:
-        try:
-            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            raise RunFolderError(f"out: another process is training in {out}") from None
-        try:
-            yield
-        finally:
-            fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+    finally:
+        lock.release()
 
 
 def _prepare_folder(out: Path, *, resume: bool, overwrite: bool) -> str:

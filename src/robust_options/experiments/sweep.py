@@ -34,6 +34,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import filelock
+
 from robust_options._io import write_json_atomic
 from robust_options._validation import MAX_SEEDS, MAX_STEPS, positive, positive_int
 from robust_options.experiments.spec import SETTINGS, ExperimentSpec, MethodSpec
@@ -298,44 +300,23 @@ def execute_run(config: dict[str, Any]) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------------- sweeps
 class _Lock:
-    """``DIR/.sweep.lock`` holding the sweep's pid; a stale lock (its process gone) is taken over."""
+    """``DIR/.sweep.lock`` held (``filelock``) while a sweep trains into ``DIR``; the operating system drops
+    it when the sweep's process ends, however it ends, so no stale lock is left to clear."""
 
     def __init__(self, out: Path) -> None:
         self.path = out / ".sweep.lock"
+        self._lock = filelock.FileLock(self.path, timeout=0)
 
     def __enter__(self) -> _Lock:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        for _ in range(2):
-            try:
-                descriptor = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-            except FileExistsError:
-                try:
-                    pid = int(self.path.read_text().strip() or 0)
-                except (OSError, ValueError):
-                    pid = 0
-                if pid and _alive(pid):
-                    raise RuntimeError(
-                        f"{self.path.parent}: another sweep (process {pid}) is training into this directory"
-                    ) from None
-                self.path.unlink(missing_ok=True)
-                continue
-            with os.fdopen(descriptor, "w") as handle:
-                handle.write(str(os.getpid()))
-            return self
-        raise RuntimeError(f"{self.path}: could not take the sweep lock")
+        try:
+            self._lock.acquire()
+        except filelock.Timeout:
+            raise RuntimeError(f"{self.path.parent}: another sweep is training into this directory") from None
+        return self
 
     def __exit__(self, *exc: Any) -> None:
-        self.path.unlink(missing_ok=True)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+        self._lock.release()
 
 
 def read_manifest(path: Path) -> dict[str, Any]:
