@@ -167,10 +167,14 @@ def test_train_writes_the_run_directory(trained_runs):
 
 
 def test_train_refuses_to_overwrite_a_run(trained_runs, capsys):
-    before = {p: p.stat().st_mtime_ns for p in trained_runs[0].rglob("*")}
+    def stamps():
+        # The empty lock file aside: taking the lock to look (filelock) opens it with O_TRUNC.
+        return {p: p.stat().st_mtime_ns for p in trained_runs[0].rglob("*") if p.name != ".lock"}
+
+    before = stamps()
     code, _, err = run_cli(["train", "rooms", "--algo", "sac", "--steps", "10", "--out", str(trained_runs[0])], capsys)
     assert code == 2 and "--overwrite" in err and "finished run" in err
-    assert {p: p.stat().st_mtime_ns for p in trained_runs[0].rglob("*")} == before  # a refused call changes nothing
+    assert stamps() == before  # a refused call changes nothing
     code, _, err = run_cli(
         ["train", "rooms", "--algo", "sac", "--steps", "10", "--out", str(trained_runs[0]), "--resume"], capsys
     )
