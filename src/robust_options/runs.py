@@ -49,8 +49,8 @@ hyperparameters as ``run.json`` says). A damaged or foreign file is refused with
 
 **Is a run alive?** ``train_run`` holds an exclusive lock on ``DIR/.lock`` (``filelock``: an
 ``flock`` on POSIX) while it runs; the operating system drops it when the process ends, however it
-ends. :func:`run_status` reads a
-``running`` run whose lock is free as ``interrupted`` (the process died without saying so).
+ends. :func:`run_status` reads a ``running`` run whose lock is free as ``interrupted`` (the process
+died without saying so).
 """
 
 from __future__ import annotations
