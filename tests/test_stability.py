@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -9,6 +10,8 @@ import pytest
 import torch as th
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import KVWriter, Logger
 
 import robust_options  # noqa: F401
@@ -280,6 +283,102 @@ def test_a_slower_actor_average_can_act_without_changing_training(tmp_path):
     loaded = ROSAC.load(tmp_path / "model.zip")
     assert loaded.policy.acting_actor_tau == 0.01
     assert np.allclose(loaded.predict(batch, deterministic=True)[0], acting, atol=1e-6)
+
+
+class ActionLog(BaseCallback):
+    """Per env step: whether each env acted as ``predict(deterministic=True)`` would, and the episode ends."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.deterministic: list[np.ndarray] = []
+        self.dones: list[np.ndarray] = []
+        self.after_warm_up: list[np.ndarray] = []
+
+    def _on_step(self) -> bool:
+        # Called before the new observation replaces _last_obs: the observation the action was taken in.
+        expected, _ = self.model.predict(self.model._last_obs, deterministic=True)
+        self.deterministic.append(np.all(np.isclose(self.locals["actions"], expected, atol=1e-6), axis=1))
+        self.dones.append(np.asarray(self.locals["dones"], dtype=bool))
+        model = self.model
+        if model.update_schedule == "per_subtask":  # each subtask warms up on its own rows
+            subtask = np.asarray(model._last_obs["subtask"]).reshape(-1)
+            self.after_warm_up.append(model.replay_buffer.rows_collected()[subtask] >= model.learning_starts)
+        else:  # num_timesteps already counts this step
+            self.after_warm_up.append(np.full(len(expected), model.num_timesteps > model.learning_starts))
+        return True
+
+
+def episodes_acting_deterministically(log: ActionLog) -> list[float]:
+    """The share of each finished episode's post-warm-up steps acted deterministically, per env."""
+    shares, current = [], [[] for _ in log.dones[0]]
+    for deterministic, dones, warm in zip(log.deterministic, log.dones, log.after_warm_up):
+        for env, (flag, done) in enumerate(zip(deterministic, dones)):
+            if warm[env]:
+                current[env].append(bool(flag))
+            if done:
+                if current[env]:
+                    shares.append(float(np.mean(current[env])))
+                current[env] = []
+    return shares
+
+
+@pytest.mark.parametrize("update_schedule", ["every_step", "per_subtask"])
+def test_deterministic_rollouts_act_whole_episodes_deterministically(update_schedule):
+    env = make_vec_env("RobustRooms-v0", n_envs=2, seed=0)
+    log = ActionLog()
+    small_rosac(env, learning_starts=100, deterministic_rollouts=0.5, update_schedule=update_schedule).learn(
+        3000, callback=log
+    )
+    shares = episodes_acting_deterministically(log)
+    # Each episode is acted one way throughout, and both ways occur.
+    assert set(shares) == {0.0, 1.0}, shares
+    assert 0.2 < np.mean(shares) < 0.8
+    # The warm-up acts at random in every episode.
+    warm_up = [flags[~warm] for flags, warm in zip(log.deterministic, log.after_warm_up)]
+    assert not np.any(np.concatenate(warm_up))
+    sampled = ActionLog()
+    small_rosac(env, learning_starts=100).learn(1000, callback=sampled)
+    assert set(episodes_acting_deterministically(sampled)) == {0.0}
+
+
+def test_deterministic_rollouts_default_off_and_refuse_non_probabilities():
+    assert small_rosac().deterministic_rollouts == 0.0
+    with pytest.raises(ValueError, match="deterministic_rollouts"):
+        small_rosac(deterministic_rollouts=1.5)
+    with pytest.raises(ValueError, match="mean_action_weight"):
+        small_rosac(mean_action_weight=-1.0)
+
+
+def test_mean_action_weight_adds_the_critics_value_of_the_squashed_mean_to_the_actor_loss(monkeypatch):
+    """Two models in one state take one update on one batch with the same draws: their actor losses
+    differ by ``lambda`` times the batch mean of min_i Q_i(s, tanh(mu(s))), by hand."""
+    weight = 0.7
+    losses, batches = {}, []
+    for name, lam in (("plain", 0.0), ("weighted", weight)):
+        model = small_rosac(learning_starts=60, mean_action_weight=lam)
+        model.learn(60)  # the warm-up only: the same buffer and weights in both
+        th.manual_seed(5)
+        np.random.seed(5)  # noqa: NPY002 - the buffer samples from the global generator
+        actor_before = copy.deepcopy(model.actor)
+        sample = model.replay_buffer.sample_subtasks
+        monkeypatch.setattr(model.replay_buffer, "sample_subtasks", lambda n, s=sample: batches.append(s(n)) or batches[-1])
+        captured = {}
+        monkeypatch.setattr(model, "_log_train_stats", lambda stats: captured.update(stats))
+        model.train(gradient_steps=1, batch_size=model.batch_size)
+        losses[name] = captured["actor_loss"][0]
+        if lam:
+            with th.no_grad():
+                features = model.policy.features(batches[-1].observations)
+                mean_actions = th.tanh(actor_before.distribution(features)[0])
+                q_mean = model.critic(features, mean_actions).min(dim=0).values.mean(dim=1)
+    for field in ("observations", "actions", "rewards"):
+        first, second = (getattr(batch, field) for batch in batches)
+        if isinstance(first, dict):
+            assert all(th.equal(first[key], second[key]) for key in first)
+        else:
+            assert th.equal(first, second)
+    assert th.allclose(losses["weighted"], losses["plain"] - weight * q_mean, atol=1e-5)
+    assert not th.allclose(q_mean, th.zeros_like(q_mean))
 
 
 def test_stabilisers_survive_save_and_load(tmp_path):

@@ -58,6 +58,7 @@ from robust_options._validation import (
     discount,
     entropy_coefficient,
     finite_real,
+    non_negative,
     positive,
     positive_int,
     probability,
@@ -293,6 +294,15 @@ class ROSAC(OffPolicyAlgorithm):
         max_grad_norm: clip each subtask's gradient (its critics', and its actor's) to this norm
             before each optimiser step (``None``: no clipping). Subtasks are clipped separately, as
             separate networks would be.
+        deterministic_rollouts: the probability that a whole-task training episode is acted with
+            the deterministic actions (``predict(..., deterministic=True)``, no noise: the actions
+            that evaluation scores), drawn per env at each episode's start, after the warm-up
+            (0: every episode samples, as SAC and the authors' code). The buffer then holds the
+            states the evaluated chain of options visits, where the training adversary also acts.
+        mean_action_weight: weight ``lambda`` of a second actor term,
+            ``-lambda * min_i Q_i(s, tanh(mu(s)))``: the squashed mean, which the deterministic
+            actions are, is pushed up the critics as DDPG's actor is (0: SAC's actor loss only).
+            Training otherwise improves only the sampled policy, whose mean action nothing tests.
         policy_kwargs: ``net_arch`` defaults to the paper's hidden sizes for the env. The critics'
             stabilisers are :class:`MultiTaskPolicy` options: ``critic_layer_norm``,
             ``critic_weight_decay`` (AdamW) and ``target_actor`` (a Polyak-averaged actor for the
@@ -358,6 +368,8 @@ class ROSAC(OffPolicyAlgorithm):
         target_clip: bool | tuple[float, float] = False,
         subtask_timeouts: str | None = None,
         max_grad_norm: float | None = None,
+        deterministic_rollouts: float = 0.0,
+        mean_action_weight: float = 0.0,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -402,6 +414,10 @@ class ROSAC(OffPolicyAlgorithm):
             raise ValueError(f"subtask_timeouts must be one of {SUBTASK_TIMEOUTS}, got {subtask_timeouts!r}")
         self.subtask_timeouts = subtask_timeouts
         self.max_grad_norm = None if max_grad_norm is None else positive(max_grad_norm, "max_grad_norm")
+        self.deterministic_rollouts = probability(deterministic_rollouts, "deterministic_rollouts")
+        self.mean_action_weight = non_negative(mean_action_weight, "mean_action_weight")
+        # Per env: whether its current whole-task episode acts deterministically (deterministic_rollouts).
+        self._deterministic_episodes: np.ndarray | None = None
         self.target_bounds: tuple[float, float] | None = None
         self.failure_reward: float | None = None  # subtask_timeouts="fail": the env's lowest step reward
 
@@ -683,6 +699,10 @@ class ROSAC(OffPolicyAlgorithm):
                 param.requires_grad_(False)
             q_pi = self.critic(features, actions_pi).min(dim=0).values
             actor_per_subtask = (ent_coef.view(-1, 1) * log_prob - q_pi).mean(dim=1)
+            if self.mean_action_weight:
+                mean_actions = th.tanh(self.actor.distribution(features)[0])
+                q_mean = self.critic(features, mean_actions).min(dim=0).values
+                actor_per_subtask = actor_per_subtask - self.mean_action_weight * q_mean.mean(dim=1)
             clear_gradients(self.actor.optimizer)
             (actor_per_subtask * weights).sum().backward()
             stats["actor_grad_norm"].append(self._clip_gradients(actor_params))
@@ -761,21 +781,43 @@ class ROSAC(OffPolicyAlgorithm):
         There, an env whose current subtask has fewer than ``learning_starts`` rows of its own in
         the buffer acts uniformly at random; the others act with the policy.
         """
-        if self.update_schedule != "per_subtask":
-            return super()._sample_action(learning_starts, action_noise, n_envs)
         assert self._last_obs is not None
-        subtask = np.asarray(self._last_obs["subtask"]).reshape(n_envs)
-        warm = self.replay_buffer.rows_collected()[subtask] < learning_starts
-        all_random = np.iinfo(np.int64).max
-        action, buffer_action = super()._sample_action(all_random if warm.all() else 0, action_noise, n_envs)
-        if warm.any() and not warm.all():
-            random = np.array([self.action_space.sample() for _ in range(n_envs)])
-            buffer_action = np.where(warm[:, None], self.policy.scale_action(random), buffer_action)
-            action = self.policy.unscale_action(buffer_action)
+        if self.update_schedule != "per_subtask":
+            action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
+            warm = np.full(n_envs, self.num_timesteps < learning_starts)
+        else:
+            subtask = np.asarray(self._last_obs["subtask"]).reshape(n_envs)
+            warm = self.replay_buffer.rows_collected()[subtask] < learning_starts
+            all_random = np.iinfo(np.int64).max
+            action, buffer_action = super()._sample_action(all_random if warm.all() else 0, action_noise, n_envs)
+            if warm.any() and not warm.all():
+                random = np.array([self.action_space.sample() for _ in range(n_envs)])
+                buffer_action = np.where(warm[:, None], self.policy.scale_action(random), buffer_action)
+                action = self.policy.unscale_action(buffer_action)
+        if self.deterministic_rollouts:
+            chosen = self._deterministic_episode_flags(n_envs) & ~warm
+            if chosen.any():
+                deterministic, _ = self.predict(self._last_obs, deterministic=True)
+                buffer_action = np.where(chosen[:, None], self.policy.scale_action(deterministic), buffer_action)
+                action = self.policy.unscale_action(buffer_action)
         return action, buffer_action
+
+    def _deterministic_episode_flags(self, n_envs: int) -> np.ndarray:
+        """Which envs' current episodes act deterministically (drawn for all when unknown)."""
+        if self._deterministic_episodes is None or len(self._deterministic_episodes) != n_envs:
+            self._deterministic_episodes = self._draw_deterministic_episodes(n_envs)
+        return self._deterministic_episodes
+
+    def _draw_deterministic_episodes(self, n: int) -> np.ndarray:
+        # From torch's generator, which SB3's seeding sets and a run's checkpoint restores.
+        return (th.rand(n) < self.deterministic_rollouts).numpy()
 
     def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
         super()._update_info_buffer(infos, dones)
+        flags = self._deterministic_episodes
+        if self.deterministic_rollouts and flags is not None and dones is not None and np.any(dones):
+            ended = np.flatnonzero(dones)
+            flags[ended] = self._draw_deterministic_episodes(len(ended))
         for info in infos:
             if info.get("subtask_completed"):
                 self._completion_counts[info["completed_subtask"]] += 1
@@ -866,7 +908,10 @@ class ROSAC(OffPolicyAlgorithm):
         self._last_adversary_sync = self.num_timesteps
 
     def _setup_learn(self, *args: Any, **kwargs: Any):
+        reset = self._last_obs is None or kwargs.get("reset_num_timesteps", args[2] if len(args) > 2 else True)
         total_timesteps, callback = super()._setup_learn(*args, **kwargs)
+        if reset:  # the envs start new episodes: their deterministic_rollouts draws are made anew
+            self._deterministic_episodes = None
         self._install_adversary()
         return total_timesteps, callback
 
