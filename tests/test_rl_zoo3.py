@@ -35,7 +35,7 @@ def _run(args: list[str], cwd: Path) -> str:
     return done.stdout
 
 
-@pytest.mark.parametrize("algo", sorted(zoo.ZOO_ALGORITHMS))
+@pytest.mark.parametrize("algo", sorted(zoo.ZOO_CONFIGS))
 def test_yaml_holds_the_registry_settings_and_the_paper_budget(algo):
     with open(zoo.config_path(algo)) as f:
         table = yaml.safe_load(f)
@@ -45,7 +45,7 @@ def test_yaml_holds_the_registry_settings_and_the_paper_budget(algo):
         with open(SPECS / spec_file, "rb") as f:
             spec = tomllib.load(f)
         assert entry.pop("n_timesteps") == spec["experiment"]["steps"]
-        assert entry.pop("policy") == "MultiTaskPolicy"
+        assert entry.pop("policy") == ("MultiInputPolicy" if algo == "sac" else "MultiTaskPolicy")
         if algo in ("arosac", "dagger", "naive"):
             assert entry.pop("backend") == spec["methods"][algo]["hyperparameters"]["backend"]
         expected = ALGORITHMS[algo].hyperparameters(env_id)
@@ -197,3 +197,66 @@ def test_optimize_scores_trials_by_robust_success(tmp_path):
         assert trial.value == direct.success_rate
         assert trial.user_attrs["robust_worst_task"] == list(direct.worst_task)
         np.testing.assert_allclose(trial.user_attrs["robust_success_interval"], direct.success_interval)
+
+
+def test_record_video_record_training_and_push_to_hub_take_robust_options_algorithms(tmp_path, monkeypatch):
+    pytest.importorskip("moviepy")  # rl-zoo3's VecVideoRecorder writes with it (the video extra)
+    _run(
+        [
+            *("train", "--algo", "rosac", "--env", "RobustRooms-v0", "-n", "300", "-f", "logs", "--seed", "0"),
+            *("--eval-freq", "-1", "--save-freq", "150", "-params", "learning_starts:100"),
+        ],
+        tmp_path,
+    )
+    run = tmp_path / "logs" / "rosac" / "RobustRooms-v0_1"
+    assert sorted(p.name for p in run.glob("rl_model_*")) == ["rl_model_150_steps.zip", "rl_model_300_steps.zip"]
+    _run(["record_video", "--algo", "rosac", "--env", "RobustRooms-v0", "-f", "logs", "-n", "20"], tmp_path)
+    assert [p.name for p in (run / "videos").glob("*.mp4")] == [
+        "final-model-rosac-RobustRooms-v0-step-0-to-step-20.mp4"
+    ]
+    # record_training's children (one record_video per checkpoint) and its ffmpeg joins.
+    _run(["record_training", "--algo", "rosac", "--env", "RobustRooms-v0", "-f", "logs", "-n", "20"], tmp_path)
+    videos = sorted(p.name for p in (run / "videos").glob("*.mp4"))
+    assert "training.mp4" in videos and sum(name.startswith("checkpoint-") for name in videos) == 2, videos
+
+    import huggingface_hub
+
+    uploaded: dict[str, list[str]] = {}
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(huggingface_hub.HfApi, "create_repo", lambda self, **kw: f"https://hf.invalid/{kw['repo_id']}")
+    monkeypatch.setattr(
+        huggingface_hub.HfApi, "snapshot_download", lambda self, repo_id, local_dir, **kw: os.makedirs(local_dir)
+    )
+    monkeypatch.setattr(
+        huggingface_hub.HfApi,
+        "upload_folder",
+        lambda self, repo_id, folder_path, **kw: uploaded.update({repo_id: sorted(os.listdir(folder_path))}),
+    )
+    push = ["push_to_hub", "--algo", "rosac", "--env", "RobustRooms-v0", "-f", "logs", "-orga", "someone"]
+    try:
+        zoo.main([*push, "--no-render", "-n", "20"])
+    except SystemExit as refusal:  # rl-zoo3 2.9 with sb3-team-hf-integration 3.2: its script cannot import
+        assert "push_to_hub: rl-zoo3's script does not import" in str(refusal)
+        assert isinstance(refusal.__cause__, ImportError)
+    else:
+        assert "rosac-RobustRooms-v0.zip" in uploaded["someone/rosac-RobustRooms-v0"]
+
+
+def test_the_sac_baseline_trains_from_the_shipped_yaml_on_robust_envs_only(tmp_path):
+    out = _run(
+        [
+            *("train", "--algo", "sac", "--env", "RobustRooms-v0", "-n", "300", "-f", "logs", "--seed", "0"),
+            *("--eval-freq", "-1", "-params", "learning_starts:100"),
+        ],
+        tmp_path,
+    )
+    assert f"Loading hyperparameters from: {zoo.config_path('sac')}" in out
+    from stable_baselines3 import SAC
+
+    model = SAC.load(tmp_path / "logs" / "sac" / "RobustRooms-v0_1" / "RobustRooms-v0.zip")
+    assert type(model.policy).__name__ == "MultiInputPolicy" and model.batch_size == 300
+    # Another env keeps rl-zoo3's own sac.yml.
+    out = _run(
+        ["train", "--algo", "sac", "--env", "Pendulum-v1", "-n", "200", "-f", "logs", "--eval-freq", "-1"], tmp_path
+    )
+    assert zoo.config_path("sac") not in out

@@ -361,9 +361,11 @@ def test_mean_action_weight_adds_the_critics_value_of_the_squashed_mean_to_the_a
         np.random.seed(5)  # noqa: NPY002 - the buffer samples from the global generator
         actor_before = copy.deepcopy(model.actor)
         sample = model.replay_buffer.sample_subtasks
-        monkeypatch.setattr(model.replay_buffer, "sample_subtasks", lambda n, s=sample: batches.append(s(n)) or batches[-1])
-        captured = {}
-        monkeypatch.setattr(model, "_log_train_stats", lambda stats: captured.update(stats))
+        monkeypatch.setattr(
+            model.replay_buffer, "sample_subtasks", lambda n, s=sample: batches.append(s(n)) or batches[-1]
+        )
+        captured: dict[str, list[th.Tensor]] = {}
+        monkeypatch.setattr(model, "_log_train_stats", lambda stats, into=captured: into.update(stats))
         model.train(gradient_steps=1, batch_size=model.batch_size)
         losses[name] = captured["actor_loss"][0]
         if lam:

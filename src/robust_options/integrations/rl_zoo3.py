@@ -22,10 +22,12 @@ per-algorithm yaml files. :func:`register` adds to it:
   does (each episode's task success as ``results``), so rl-zoo3's ``plots.all_plots`` draws the
   robust success curve. Other algorithms evaluate as rl-zoo3 always does.
 
-The launcher runs rl-zoo3's own command lines after registering::
+The launcher runs rl-zoo3's own command lines after registering (``train``, ``enjoy``, and the
+scripts ``record_video``, ``record_training`` and ``push_to_hub``)::
 
     python -m robust_options.integrations.rl_zoo3 train --algo rosac --env RobustRooms-v0 -f logs
     python -m robust_options.integrations.rl_zoo3 enjoy --algo rosac --env RobustRooms-v0 -f logs --no-render
+    python -m robust_options.integrations.rl_zoo3 record_video --algo rosac --env RobustRooms-v0 -f logs -n 500
     python -m robust_options.integrations.rl_zoo3 train --algo rosac --env RobustRooms-v0 -optimize \\
         --n-trials 20 --n-evaluations 2 --robust-adversary mcts --mcts-simulations 1000
 
@@ -72,6 +74,13 @@ ZOO_ALGORITHMS: dict[str, tuple[str, str]] = {
     "naive": ("arosac", "NAIVE"),
 }
 
+# The algorithms with a shipped yaml: robust-options' own, and rl-zoo3's SAC on robust-options' envs.
+ZOO_CONFIGS = (*ZOO_ALGORITHMS, "sac")
+
+# The launcher's commands: rl-zoo3's entry points (train, enjoy) and its scripts run as modules.
+COMMANDS = ("train", "enjoy", "record_video", "record_training", "push_to_hub")
+_MODULE = "robust_options.integrations.rl_zoo3"
+
 # The search space's network choices, by the name optuna records.
 _NET_ARCHS: dict[str, list[int]] = {"small": [64, 64], "medium": [128, 128], "big": [256, 256]}
 
@@ -102,9 +111,10 @@ OBJECTIVE = RobustObjective()
 
 
 def config_path(algo: str) -> str:
-    """The shipped rl-zoo3 hyperparameter yaml of ``algo`` (one of :data:`ZOO_ALGORITHMS`)."""
-    if algo not in ZOO_ALGORITHMS:
-        raise ValueError(f"algo: no rl-zoo3 hyperparameters for {algo!r}; known are {sorted(ZOO_ALGORITHMS)}")
+    """The shipped rl-zoo3 hyperparameter yaml of ``algo`` (one of :data:`ZOO_ALGORITHMS`, or ``"sac"``,
+    the SAC baseline on robust-options' envs)."""
+    if algo not in ZOO_CONFIGS:
+        raise ValueError(f"algo: no rl-zoo3 hyperparameters for {algo!r}; known are {sorted(ZOO_CONFIGS)}")
     return str(resources.files("robust_options.integrations") / "hyperparams" / f"{algo}.yml")
 
 
@@ -374,9 +384,9 @@ def register() -> None:
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m robust_options.integrations.rl_zoo3",
-        description="rl-zoo3's train / enjoy with robust-options' algorithms; other options go to rl-zoo3.",
+        description="rl-zoo3's scripts with robust-options' algorithms; other options go to rl-zoo3.",
     )
-    parser.add_argument("command", choices=["train", "enjoy"])
+    parser.add_argument("command", choices=list(COMMANDS))
     parser.add_argument("--robust-adversary", choices=["mcts", "exhaustive"], default="mcts")
     parser.add_argument("--robust-length", type=int, default=None, help="subtasks per evaluation task")
     parser.add_argument("--robust-seed", type=int, default=0, help="evaluation seed")
@@ -385,12 +395,17 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _learning_starts_warning(algo: str, env_id: str | None, n_timesteps: int, params: Sequence[str]) -> str | None:
-    """Why a ``train`` of ``n_timesteps`` with the shipped yaml would make no gradient update, or ``None``."""
+def _shipped_entries(algo: str) -> dict[str, Any]:
+    """The shipped yaml of ``algo``: env id -> hyperparameters."""
     import yaml
 
     with open(config_path(algo)) as handle:
-        entry = dict(yaml.safe_load(handle).get(env_id or "", {}) or {})
+        return dict(yaml.safe_load(handle) or {})
+
+
+def _learning_starts_warning(algo: str, env_id: str | None, n_timesteps: int, params: Sequence[str]) -> str | None:
+    """Why a ``train`` of ``n_timesteps`` with the shipped yaml would make no gradient update, or ``None``."""
+    entry = dict(_shipped_entries(algo).get(env_id or "", {}) or {})
     for param in params:  # rl-zoo3's -params key:value overrides
         key, _, value = str(param).partition(":")
         if key == "learning_starts" and value.strip().lstrip("-").isdigit():
@@ -427,7 +442,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     algo_parser.add_argument("-n", "--n-timesteps", type=int, default=-1)
     algo_parser.add_argument("-params", "--hyperparams", nargs="+", default=[])
     known, _ = algo_parser.parse_known_args(rest)
-    if args.command == "train" and known.algo in ZOO_ALGORITHMS and known.conf_file is None:
+    shipped = known.algo in ZOO_ALGORITHMS or (known.algo == "sac" and known.env in _shipped_entries("sac"))
+    if args.command == "train" and shipped and known.conf_file is None:
         rest = [*rest, "--conf-file", config_path(known.algo)]
         warning = _learning_starts_warning(known.algo, known.env, known.n_timesteps, known.hyperparams)
         if warning is not None:
@@ -437,10 +453,57 @@ def main(argv: Sequence[str] | None = None) -> None:
         from rl_zoo3.train import train
 
         train()
-    else:
+    elif args.command == "enjoy":
         from rl_zoo3.enjoy import enjoy
 
         enjoy()
+    else:
+        _run_script(args.command)
+
+
+def _run_script(command: str) -> None:
+    """Run rl-zoo3's script module ``command`` as ``python -m rl_zoo3.<command>`` would, in this process
+    (where :func:`register` has run); ``record_training``'s ``record_video`` children go through this
+    launcher too, so they know robust-options' algorithms."""
+    import runpy
+    import shutil
+    import subprocess
+    import tempfile
+    from unittest import mock
+
+    call = subprocess.call
+
+    def registered_call(cmd: Any, *args: Any, **kwargs: Any) -> int:
+        if isinstance(cmd, list) and cmd[1:3] == ["-m", "rl_zoo3.record_video"]:
+            cmd = [sys.executable, "-m", _MODULE, "record_video", *cmd[3:]]
+        return call(cmd, *args, **kwargs)
+
+    with tempfile.TemporaryDirectory() as tools, mock.patch.object(subprocess, "call", registered_call):
+        if command == "record_training" and shutil.which("ffmpeg") is None:
+            _put_ffmpeg_on_path(tools)
+        try:
+            runpy.run_module(f"rl_zoo3.{command}", run_name="__main__", alter_sys=True)
+        except ImportError as error:
+            # rl-zoo3 2.9's push_to_hub imports names sb3-team-hf-integration 3.2 no longer has.
+            raise SystemExit(
+                f"{command}: rl-zoo3's script does not import with the installed packages ({error}); "
+                "that is between rl-zoo3 and its dependencies (for push_to_hub, its huggingface_sb3), "
+                "not robust-options'"
+            ) from error
+
+
+def _put_ffmpeg_on_path(folder: str) -> None:
+    """``record_training`` joins its clips with the ``ffmpeg`` program: where none is installed, the
+    one imageio-ffmpeg ships (the ``video`` extra) is linked into ``folder``, put first on ``PATH``."""
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        raise SystemExit(
+            "record_training needs the ffmpeg program: install it, or pip install 'robust-options[video]' "
+            "(imageio-ffmpeg ships one)"
+        ) from None
+    os.symlink(imageio_ffmpeg.get_ffmpeg_exe(), os.path.join(folder, "ffmpeg"))
+    os.environ["PATH"] = folder + os.pathsep + os.environ.get("PATH", "")
 
 
 if __name__ == "__main__":
