@@ -617,6 +617,15 @@ def test_a_time_limit_truncates_the_game_for_both_agents():
         game.step(None)
 
 
+def test_max_episode_steps_caps_the_game_and_pettingzoo_s_max_cycles_is_refused_naming_it():
+    game = raw_env(ROOMS, max_episode_steps=4)
+    log = play(game, lambda observation: np.zeros(2, dtype=np.float32), random_adversary(0), seed=0)
+    assert [entry["agent"] for entry in log] == [OPTIONS] * 5 + [ADVERSARY]
+    assert log[-2]["truncated"] and log[-1]["truncated"] and not log[-1]["terminated"]
+    with pytest.raises(TypeError, match=r"max_cycles: the game's turns are not cycles.*max_episode_steps"):
+        raw_env(ROOMS, max_cycles=4)
+
+
 def test_adversary_installed_elsewhere_is_replaced_at_reset():
     game = raw_env(ROOMS)
     game.multitask_env.set_adversary(RandomAdversary())

@@ -42,6 +42,11 @@ both agents; each then takes its final ``step(None)`` (options first), after whi
 empty. A completion that coincides with a truncation ends the game without the adversary's move;
 the options' info still carries every candidate observation.
 
+Length: the game ends when the wrapped env does; ``env("RobustRooms-v0", max_episode_steps=N)``
+caps it at N options' steps (gymnasium's ``TimeLimit`` truncates both agents). PettingZoo's
+``max_cycles`` is refused: it counts cycles in which every agent acts once, which the turns here
+are not (so ``pettingzoo.test.max_cycles_test``, which asserts that, does not apply).
+
 ``reset(seed=..., options=...)`` seeds the wrapped env (the only source of randomness) and forwards
 ``initial_state``, ``initial_subtask`` and ``max_subtasks`` to it. A ``task`` is rejected with
 ``ValueError``: in the game the adversary agent picks every next subtask (play it by the task to
@@ -195,6 +200,13 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
         self.adversary_action = adversary_action
         # PettingZoo's "action_mask" means a Discrete action sampled with it; scores take no mask.
         self._mask_key = "action_mask" if adversary_action == "index" else "allowed_subtasks"
+        if "max_cycles" in env_kwargs:
+            raise TypeError(
+                "max_cycles: the game's turns are not cycles (the adversary moves only when a subtask "
+                "completes), so PettingZoo's max_cycles, and its max_cycles_test, do not apply; cap the "
+                "game by the env's steps instead: max_episode_steps=N (the options' steps, then both agents "
+                "are truncated)"
+            )
         if isinstance(env, str):
             env = gym.make(env, render_mode=render_mode, **env_kwargs)
         elif isinstance(env, gym.Env):
