@@ -509,6 +509,25 @@ def test_a_report_stem_with_dots_keeps_its_whole_name(tmp_path):
     assert (tmp_path / "lr0.json").read_text() == "another run's file\n"
 
 
+def test_json_data_gives_plain_json_of_numpy_tuples_and_non_finite_floats():
+    import numpy as np
+
+    from robust_options._io import json_data
+
+    value = {
+        "scalars": (np.int64(3), np.float32(0.5), np.bool_(True)),
+        "array": np.arange(4).reshape(2, 2),
+        "non_finite": [float("nan"), float("inf"), np.float64("-inf")],
+        1: None,
+    }
+    expected = {"scalars": [3, 0.5, True], "array": [[0, 1], [2, 3]], "non_finite": [None, None, None], "1": None}
+    assert json_data(value) == expected
+    assert json.loads(json.dumps(json_data(value), allow_nan=False)) == expected  # strict JSON
+    with pytest.raises(TypeError, match="object is not JSON data"):
+        json_data({"env": object()})
+    assert json_data({"env": range(2)}, default=repr) == {"env": "range(0, 2)"}
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)

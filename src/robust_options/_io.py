@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import re
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
+
+import numpy as np
 
 __all__ = [
     "atomic_path",
@@ -88,6 +91,25 @@ def _publish(temporary: str, target: Path) -> None:
     """Give a written temporary file the usual permissions and rename it over ``target``."""
     os.chmod(temporary, _FILE_MODE)
     os.replace(temporary, target)
+
+
+def json_data(value: Any, default: Callable[[Any], Any] | None = None) -> Any:
+    """``value`` as plain JSON data: mappings (their keys as ``str``), lists and tuples as dicts and
+    lists, numpy scalars and arrays as Python numbers and lists, non-finite floats as ``None`` (JSON
+    has no NaN or infinity). Any other object goes through ``default`` (``None``: ``TypeError``)."""
+    if isinstance(value, np.ndarray | np.generic):
+        value = value.tolist()
+    if isinstance(value, Mapping):
+        return {str(key): json_data(item, default) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_data(item, default) for item in value]
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if value is None or isinstance(value, bool | int | str):
+        return value
+    if default is None:
+        raise TypeError(f"{type(value).__name__} is not JSON data: {value!r}")
+    return json_data(default(value))
 
 
 def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:

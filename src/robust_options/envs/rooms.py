@@ -303,6 +303,7 @@ _COLORS = {
     "start": (60, 170, 80),
     "path": (30, 30, 30),
     "robot": (220, 60, 20),
+    "text": (255, 255, 255),
 }
 
 
@@ -429,6 +430,10 @@ class RoomsEnv(MultiTaskEnv[np.ndarray]):
         if self.state is not None:
             current = self.subtasks[self.current_subtask]
             canvas.fill_rect(-HALF_CELL - margin, HALF_CELL, -HALF_CELL, HALF_CELL + margin, _COLORS[current])
+            # The subtask being played and how many the episode has completed, beside its colour.
+            label = f"{current}, {self.subtasks_completed} completed"
+            text_size = max(9, self.render_size // 30)
+            canvas.text((-HALF_CELL + 0.1, HALF_CELL + margin - 0.06), label, _COLORS["text"], text_size)
             canvas.polyline(self.trace, _COLORS["path"], max(1.0, width / 2))
             canvas.circle(self.state, 0.2, _COLORS["robot"])
         return canvas.image

@@ -42,7 +42,7 @@ from gymnasium import spaces
 from tqdm import TqdmExperimentalWarning
 from tqdm.rich import tqdm
 
-from robust_options._io import atomic_write
+from robust_options._io import atomic_write, json_data
 from robust_options._validation import non_negative_int, positive_int
 from robust_options.envs.core import Adversary, FixedTaskAdversary, get_multitask_env
 from robust_options.envs.registry import EnvTable, get_env_info
@@ -129,7 +129,7 @@ class EvaluationResult:
         out["success_interval"] = list(self.success_interval)
         out["worst_task"] = None if self.worst_task is None else list(self.worst_task)
         out["env_steps_per_second"] = self.env_steps_per_second
-        return json.loads(json.dumps(out, default=_json_default))
+        return json_data(out, default=repr)  # env_kwargs may hold any object: named by its repr
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> EvaluationResult:
@@ -173,14 +173,6 @@ class EvaluationResult:
         rows.append(("env steps", f"{self.env_steps} ({self.episodes_run} episodes in all)"))
         rows.append(("wall time", f"{self.wall_time_s:.2f} s ({self.env_steps_per_second:,.0f} steps/s)"))
         return rows
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    return repr(value)
 
 
 class _Tally:

@@ -17,7 +17,6 @@ wider, so curves that coincide (two methods at success 1.0) stay visible.
 
 from __future__ import annotations
 
-import csv
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -91,23 +90,25 @@ def load_eval_csv(path: str | Path) -> dict[str, np.ndarray]:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: no such evaluation CSV")
-    with path.open(newline="") as handle:
-        reader = csv.DictReader(handle)
-        rows = list(reader)
-        columns = reader.fieldnames or []
+    import pandas as pd
+
+    try:
+        # Only an empty cell is missing (a task named "NA" stays a name); no column turns boolean.
+        frame = pd.read_csv(path, keep_default_na=False, na_values=[""], true_values=[], false_values=[])
+    except pd.errors.EmptyDataError:
+        frame = pd.DataFrame()
+    columns = [str(column) for column in frame.columns]
     if "timesteps" not in columns:
         raise ValueError(f"{path}: an evaluation CSV needs a 'timesteps' column, found {columns}")
-    if not rows:
+    if frame.empty:
         raise ValueError(f"{path}: the evaluation CSV has no rows")
-    data: dict[str, np.ndarray] = {}
-    for column in columns:
-        values = [row[column] for row in rows]
-        try:
-            data[column] = np.array([float(v) if v != "" else np.nan for v in values])
-        except ValueError:
-            data[column] = np.array(values, dtype=object)
-    order = np.argsort(data["timesteps"], kind="stable")
-    return {column: values[order] for column, values in data.items()}
+    frame = frame.sort_values("timesteps", kind="stable")
+    return {
+        column: frame[column].to_numpy(dtype=float)
+        if pd.api.types.is_numeric_dtype(frame[column])
+        else frame[column].fillna("").to_numpy(dtype=object)
+        for column in columns
+    }
 
 
 def _as_table(run: str | Path | Mapping[str, Any]) -> dict[str, np.ndarray]:

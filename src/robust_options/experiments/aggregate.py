@@ -27,14 +27,13 @@ how many seeds each number rests on; the seeds left out are listed.
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from robust_options._io import write_report
+from robust_options._io import json_data, write_report
 from robust_options.eval.plots import PAPER_PANELS, load_eval_csv, plot_learning_curves
 from robust_options.eval.stats import BOOTSTRAP_REPS, iqm_interval
 from robust_options.experiments.sweep import read_manifest
@@ -356,16 +355,6 @@ def _markdown(report: Mapping[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_json_safe(v) for v in value]
-    return value
-
-
 def aggregate(out: str | Path, *, budgets: Sequence[int] | None = None, figure: bool = True) -> dict[str, Any]:
     """Aggregate the sweep in ``out`` (its ``sweep.json``) into figures and summaries there; return the summary.
 
@@ -449,5 +438,5 @@ def aggregate(out: str | Path, *, budgets: Sequence[int] | None = None, figure: 
                 report["figures"].append(path.name)
         else:
             report["figure_note"] = "No figure: no run has written an evaluation yet."
-    write_report(out / "summary", _json_safe(report), _markdown(report))
+    write_report(out / "summary", json_data(report), _markdown(report))
     return report

@@ -36,7 +36,7 @@ from typing import Any
 
 import filelock
 
-from robust_options._io import write_json_atomic
+from robust_options._io import json_data, write_json_atomic
 from robust_options._validation import MAX_SEEDS, MAX_STEPS, positive, positive_int
 from robust_options.experiments.spec import SETTINGS, ExperimentSpec, MethodSpec
 
@@ -254,17 +254,13 @@ def check_finished(run: PlannedRun) -> None:
         if name in defaults:
             planned[name] = defaults[name]
     for name, value in planned.items():
-        if name in recorded_hyperparameters and recorded_hyperparameters[name] != _jsonable(value):
+        if name in recorded_hyperparameters and recorded_hyperparameters[name] != json_data(value):
             differences.append(f"{name}={recorded_hyperparameters[name]!r} (the plan: {value!r})")
     if differences:
         raise ValueError(
             f"{run.out} holds a finished run that differs from this sweep's: {', '.join(differences)}; "
             f"use another --out (or move the folder away)"
         )
-
-
-def _jsonable(value: Any) -> Any:
-    return json.loads(json.dumps(value))
 
 
 # ---------------------------------------------------------------------------------- one run

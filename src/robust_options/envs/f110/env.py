@@ -145,6 +145,7 @@ _COLORS = {
     "ray": (240, 150, 40),
     "car": (210, 30, 30),
     "crash": (120, 0, 120),
+    "text": (255, 255, 255),
 }
 _VIEW_SIZE = 13.0
 
@@ -335,6 +336,8 @@ class F110Env(MultiTaskEnv[np.ndarray]):
             canvas.polyline(polyline, _COLORS["wall"], width)
         if self.state is None:
             return canvas.image
+        label = f"{self.subtasks[subtask]}, {self.subtasks_completed} completed"
+        canvas.text((cx - half + 0.1, cy + half - 0.1), label, _COLORS["text"], max(9, self.render_size // 30))
         x, y, _, heading = (float(v) for v in self.state)
         if self.render_beams > 0:
             ranges = self.scan(self.state, subtask)
