@@ -16,6 +16,7 @@ nav:
   - Environments:
       - The multi-task contract: contract.md
       - Rooms: rooms.md
+      - Two-door Rooms: two_doors.md
       - F1/10th: f110.md
       - Finite multi-task MDPs: finite.md
       - The stagewise game: game.md

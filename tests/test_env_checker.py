@@ -23,6 +23,7 @@ from robust_options.envs.env_checker import (
 )
 from rooms_controller import safe_action
 from test_f110_env import follow_the_gap
+from two_doors_controller import DoorPolicy
 
 
 def _f110_policy(env):
@@ -33,6 +34,7 @@ def _f110_policy(env):
 # A controller per registered env that completes subtasks (random actions rarely do on Rooms and F1/10th).
 CONTROLLERS = {
     "RobustRooms-v0": lambda env: safe_action,
+    "RobustTwoDoorRooms-v0": lambda env: DoorPolicy(up_x=2.0).act,
     "RobustF110-v0": _f110_policy,
     "RobustGridRooms-v0": lambda env: None,
 }

@@ -124,7 +124,12 @@ def test_the_views_read_the_table():
         assert SHORT_ENV_NAMES[info.short_name] == info.id
         assert DEFAULT_TASK_LENGTHS[info.id] == info.evaluation_task_length == default_task_length(info.id)
         assert gym.spec(info.id).entry_point == info.entry_point
-    assert dict(SHORT_ENV_NAMES) == {"rooms": "RobustRooms-v0", "grid": "RobustGridRooms-v0", "f110": "RobustF110-v0"}
+    assert dict(SHORT_ENV_NAMES) == {
+        "rooms": "RobustRooms-v0",
+        "two_doors": "RobustTwoDoorRooms-v0",
+        "grid": "RobustGridRooms-v0",
+        "f110": "RobustF110-v0",
+    }
     assert default_task_length("RobustF110-v0") == 25 and default_task_length("Unknown-v0") == 5
     rooms = get_env_info("robust_options:RobustRooms-v0")
     assert PAPER_HYPERPARAMETERS["RobustRooms-v0"] == dict(rooms.hyperparameters["rosac"])

@@ -252,6 +252,34 @@ def register_multitask_env(info: EnvInfo, *, replace: bool = False) -> EnvInfo:
 # authors' repository keyshor/rosac (test/rooms/masac.py, test/f110_turn/masac.py for ROSAC).
 # --------------------------------------------------------------------------------------------
 
+# Rooms' settings, shared by the two-door room (the authors' scripts give both the same SAC settings:
+# keyshor/rosac, test/rooms/masac.py and test/rooms/cegrl_two_doors.py).
+_ROOMS_HYPERPARAMETERS: dict[str, dict[str, Any]] = {
+    # batch_size per subtask: 3 x 100, the paper's 300 in total.
+    "rosac": dict(learning_rate=1e-2, ent_coef=0.05, batch_size=100, learning_starts=10_000, net_arch=[64, 64]),
+    # ROSAC's library defaults where they depart from the paper's: the stability study's best
+    # configuration on Rooms (docs/rosac.md, Stability; not studied on the two-door room). The
+    # policy's options go to MultiTaskPolicy.
+    "rosac_library": dict(
+        subtask_timeouts="pessimistic",
+        batch_size=256,
+        learning_rate={"schedule": "linear", "start": 1e-2, "end": 1e-3, "end_fraction": 0.5},
+        critic_layer_norm=True,
+        target_actor=True,
+        deterministic_target_actor=True,
+    ),
+    # Plain SAC with ROSAC's settings and total batch (3 subtasks x 100).
+    "sac": dict(
+        learning_rate=1e-2,
+        ent_coef=0.05,
+        batch_size=300,
+        learning_starts=10_000,
+        tau=0.005,
+        gamma=0.99,
+        policy_kwargs=dict(net_arch=[64, 64]),
+    ),
+}
+
 BUILTIN_ENVS: tuple[EnvInfo, ...] = (
     EnvInfo(
         id="RobustRooms-v0",
@@ -259,32 +287,17 @@ BUILTIN_ENVS: tuple[EnvInfo, ...] = (
         short_name="rooms",
         evaluation_task_length=5,
         max_episode_steps=150,
-        hyperparameters={
-            # batch_size per subtask: 3 x 100, the paper's 300 in total.
-            "rosac": dict(learning_rate=1e-2, ent_coef=0.05, batch_size=100, learning_starts=10_000, net_arch=[64, 64]),
-            # ROSAC's library defaults where they depart from the paper's: what the stability study
-            # (docs/rosac.md, Stability) found robust on every seed. The policy's options go to
-            # MultiTaskPolicy.
-            "rosac_library": dict(
-                subtask_timeouts="pessimistic",
-                batch_size=256,
-                learning_rate={"schedule": "linear", "start": 1e-2, "end": 1e-3, "end_fraction": 0.5},
-                critic_layer_norm=True,
-                target_actor=True,
-                deterministic_target_actor=True,
-            ),
-            # Plain SAC with ROSAC's settings and total batch (3 subtasks x 100).
-            "sac": dict(
-                learning_rate=1e-2,
-                ent_coef=0.05,
-                batch_size=300,
-                learning_starts=10_000,
-                tau=0.005,
-                gamma=0.99,
-                policy_kwargs=dict(net_arch=[64, 64]),
-            ),
-        },
+        hyperparameters=_ROOMS_HYPERPARAMETERS,
         description="point robot in a room with three exits (paper, Section 5)",
+    ),
+    EnvInfo(
+        id="RobustTwoDoorRooms-v0",
+        entry_point="robust_options.envs.rooms_two_doors:TwoDoorRoomsEnv",
+        short_name="two_doors",
+        evaluation_task_length=5,
+        max_episode_steps=150,
+        hyperparameters=_ROOMS_HYPERPARAMETERS,
+        description="Rooms with two top doors, one a trap (the authors' unpublished rooms_two_doors)",
     ),
     EnvInfo(
         id="RobustGridRooms-v0",

@@ -91,6 +91,7 @@ _FREE_RECTANGLES = np.array(
 )
 # The L-shaped obstacle: bar at y = -3 for x in [-3, 0]; bar at x = 0 for y in [-6, -3].
 OBSTACLE_SEGMENTS = ((-3.0, -3.0, 0.0, -3.0), (0.0, -6.0, 0.0, -3.0))
+_OBSTACLES = np.array(OBSTACLE_SEGMENTS)
 # Per subtask: exit centre, outward direction (completion when direction . p > 5) and the jump's
 # rotation (x', y') = (r00 x + r01 y, r10 x + r11 y - 10).
 EXIT_CENTRES = np.array([[-5.0, 0.0], [5.0, 0.0], [0.0, 5.0]])
@@ -149,25 +150,24 @@ def _touches_axis_segment(x0, y0, dx, dy, sx0, sy0, sx1, sy1):  # pragma: no cov
 @numba.njit(cache=True)
 def segment_is_safe(x0, y0, x1, y1):  # pragma: no cover - compiled
     """Whether the straight move (x0, y0) -> (x1, y1) stays in free space and clear of the obstacle."""
+    return segment_in_free_space(x0, y0, x1, y1, _FREE_RECTANGLES, _OBSTACLES)
+
+
+@numba.njit(cache=True)
+def segment_in_free_space(x0, y0, x1, y1, rectangles, obstacles):  # pragma: no cover - compiled
+    """Whether the segment (x0, y0) -> (x1, y1) lies in the union of the closed ``rectangles``
+    (rows ``x0, x1, y0, y1``) and touches none of the axis-aligned ``obstacles`` (rows ``x0, y0, x1, y1``)."""
     dx = x1 - x0
     dy = y1 - y0
-    for k in range(len(OBSTACLE_SEGMENTS)):
-        sx0, sy0, sx1, sy1 = OBSTACLE_SEGMENTS[k]
-        if _touches_axis_segment(x0, y0, dx, dy, sx0, sy0, sx1, sy1):
+    for k in range(obstacles.shape[0]):
+        if _touches_axis_segment(x0, y0, dx, dy, obstacles[k, 0], obstacles[k, 1], obstacles[k, 2], obstacles[k, 3]):
             return False
-    n = _FREE_RECTANGLES.shape[0]
+    n = rectangles.shape[0]
     starts = np.empty(n)
     ends = np.empty(n)
     for k in range(n):
         starts[k], ends[k] = _clip_to_rectangle(
-            x0,
-            y0,
-            dx,
-            dy,
-            _FREE_RECTANGLES[k, 0],
-            _FREE_RECTANGLES[k, 1],
-            _FREE_RECTANGLES[k, 2],
-            _FREE_RECTANGLES[k, 3],
+            x0, y0, dx, dy, rectangles[k, 0], rectangles[k, 1], rectangles[k, 2], rectangles[k, 3]
         )
     # The segment is free iff the rectangles' parameter intervals cover [0, 1].
     reach = -1.0
@@ -381,11 +381,14 @@ class RoomsEnv(MultiTaskEnv[np.ndarray]):
         if not np.isfinite(position).all():
             raise ValueError(f"initial_state must be finite, got {tuple(position)}")
         x, y = float(position[0]), float(position[1])
-        if not point_is_free(x, y):
-            raise ValueError(f"initial_state {tuple(position)} lies inside a wall, on the obstacle or outside the cell")
+        if not self._point_is_free(x, y):
+            raise ValueError(f"initial_state {tuple(position)} lies inside a wall, on an obstacle or outside the cell")
         if _completes(x, y, subtask):
             raise ValueError(f"initial_state {tuple(position)} already completes subtask {self.subtasks[subtask]!r}")
         return position.copy()
+
+    def _point_is_free(self, x: float, y: float) -> bool:
+        return point_is_free(x, y)
 
     def _transition(self, state: np.ndarray, action: np.ndarray, subtask: int):
         nx, ny, reward, crashed = _rooms_step(
