@@ -729,6 +729,20 @@ def test_a_learning_rate_schedule_written_as_data_trains_resumes_exactly_and_is_
     assert model.lr_schedule(1.0) == pytest.approx(1e-3) and model.lr_schedule(0.75) == pytest.approx(5.5e-4)
 
 
+def test_deterministic_rollouts_and_the_mean_action_term_resume_exactly(tmp_path):
+    """The per-episode draws of deterministic_rollouts (an episode is in flight at the checkpoint)
+    come back with the model, so a resumed run equals an uninterrupted one."""
+    hyperparameters = {**TINY, "deterministic_rollouts": 0.5, "mean_action_weight": 1.0}
+    train_run(config(tmp_path / "a", "rosac", hyperparameters=hyperparameters), log=None)
+    with pytest.raises(KeyboardInterrupt):
+        train_run(
+            config(tmp_path / "b", "rosac", hyperparameters=hyperparameters), callbacks=[InterruptAt(157)], log=None
+        )
+    train_run(config(tmp_path / "b", "rosac", hyperparameters=hyperparameters), resume=True, log=None)
+    assert eval_rows(tmp_path / "b") == eval_rows(tmp_path / "a")
+    assert same_parameters(parameters(tmp_path / "a", "rosac"), parameters(tmp_path / "b", "rosac"))
+
+
 @pytest.mark.parametrize(
     "value, message",
     [
