@@ -194,11 +194,6 @@ class TwoDoorRoomsEnv(RoomsEnv):
         super().__init__(**kwargs)
         self._subtask_functions = TwoDoorRoomsSubtaskFunctions(self.completion_bonus)
 
-    @property
-    def subtask_functions(self) -> TwoDoorRoomsSubtaskFunctions:
-        """Batched per-subtask reward, completion and jump (the dynamics ignore the subtask)."""
-        return self._subtask_functions
-
     def _sample_initial_state(self, subtask: int) -> np.ndarray:
         return np.array([self.np_random.uniform(-HALF_DOOR, HALF_DOOR), -HALF_ROOM])
 
