@@ -706,6 +706,50 @@ def test_flat_game_plays_the_dict_game_flattened_with_the_mask_in_infos():
     assert flat_game.infos[ADVERSARY]["action_mask"].tolist() == [0, 0, 0]
 
 
+@pytest.mark.parametrize("env_id", [ROOMS, "RobustGridRooms-v0"])
+def test_classic_mode_passes_pettingzoo_s_tests(env_id):
+    api_test(game_env(env_id, observation_mode="classic"), num_cycles=500)
+    parallel_api_test(parallel_env(env_id, observation_mode="classic"), num_cycles=500)
+    with pytest.raises(ValueError, match=r"observation_mode='classic'.*adversary_action='index'"):
+        raw_env(env_id, observation_mode="classic", adversary_action="scores")
+
+
+def test_classic_mode_gives_the_adversary_observation_and_action_mask_as_pettingzoo_s_classic_games():
+    """Same seed, same moves: the adversary's "observation" is the Dict view without its mask, flattened
+    (candidates, then the one-hot completed subtask); its "action_mask" is the Dict mask; the options' is flat."""
+    nested_log = play(chain_game(), advance, random_adversary(4), seed=11)
+    classic = chain_game(observation_mode="classic")
+    nested = raw_env(ChainEnv())
+    view = spaces.Dict(
+        {key: nested.observation_spaces[ADVERSARY][key] for key in ("candidate_observations", "completed_subtask")}
+    )
+    rng = np.random.default_rng(4)
+    classic.reset(seed=11)
+    moves = 0
+    for agent, entry in zip(classic.agent_iter(), nested_log):
+        observation, _, terminated, truncated, _ = classic.last()
+        assert classic.observation_space(agent).contains(observation)
+        if agent == OPTIONS:
+            expected = spaces.flatten(nested.observation_spaces[OPTIONS], entry["observation"])
+            np.testing.assert_array_equal(observation, expected)
+        else:
+            assert sorted(observation) == ["action_mask", "observation"]
+            np.testing.assert_array_equal(observation["action_mask"], entry["observation"]["action_mask"])
+            np.testing.assert_array_equal(observation["observation"], spaces.flatten(view, entry["observation"]))
+        if terminated or truncated:
+            action = None
+        elif agent == OPTIONS:
+            action = 1
+        else:  # a client sampling with PettingZoo's mask, as the classic games are played
+            sampled = classic.action_space(agent).sample(mask=observation["action_mask"])
+            assert observation["action_mask"][sampled] == 1
+            action = int(rng.choice(np.flatnonzero(observation["action_mask"])))
+            assert action == entry["action"]
+            moves += 1
+        classic.step(action)
+    assert moves > 0
+
+
 def test_state_is_both_agents_flattened_observations_in_either_mode():
     for mode in ("dict", "flat"):
         game = raw_env(ChainEnv(length=1), observation_mode=mode)

@@ -65,7 +65,13 @@ one-hot subtask (exactly what ``gymnasium.wrappers.FlattenObservation`` gives on
 env, so one policy serves both), and the adversary sees its mask, its flattened candidate
 observations and the one-hot completed subtask (the Dict's keys in sorted order). In flat mode
 the adversary's legal moves are also in ``infos["adversary"]["action_mask"]`` (PettingZoo's
-convention for non-Dict observations; all zero outside its turn).
+convention for non-Dict observations; all zero outside its turn). ``observation_mode="classic"``
+is the form of PettingZoo's classic games for the adversary, read by clients that look for
+``observation["observation"]`` and ``observation["action_mask"]`` (PettingZoo's own tutorials,
+``action_space(agent).sample(mask=...)``, RLlib's action-masking models):
+``Dict(observation=Box, action_mask=Box(0, 1, (K,), int8))``, the ``Box`` being the flat mode's
+view without the mask (candidates, then the one-hot completed subtask); the options see the flat
+mode's ``Box``. It needs ``adversary_action="index"``.
 
 Adversary actions: ``adversary_action="index"`` (the default) is the ``Discrete(K)`` move above; a
 move out of range or masked raises ``ValueError``. ``adversary_action="scores"`` makes it a
@@ -126,7 +132,7 @@ __all__ = [
 
 OPTIONS = "options"
 ADVERSARY = "adversary"
-OBSERVATION_MODES = ("dict", "flat")
+OBSERVATION_MODES = ("dict", "flat", "classic")
 ADVERSARY_ACTIONS = ("index", "scores")
 
 # reset() options that mean the same in the game as in the wrapped env.
@@ -172,8 +178,9 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
             id for ``gymnasium.make``.
         render_mode: passed to ``gymnasium.make`` with an env id; with an instance it must be
             ``None`` or the instance's own render mode.
-        observation_mode: ``"dict"`` (Dict observations) or ``"flat"`` (flat ``Box`` observations,
-            legal adversary moves also in ``infos``); see the module docstring.
+        observation_mode: ``"dict"`` (Dict observations), ``"flat"`` (flat ``Box`` observations,
+            legal adversary moves also in ``infos``) or ``"classic"`` (PettingZoo classic's
+            ``{"observation", "action_mask"}`` for the adversary); see the module docstring.
         adversary_action: ``"index"`` (``Discrete(K)``: the next subtask) or ``"scores"``
             (``Box(-1, 1, (K,))``: a score per subtask; the move is the allowed subtask with the
             highest score, the lowest index among ties), for trainers whose agents must share one
@@ -197,6 +204,11 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
             raise ValueError(f"observation_mode must be one of {OBSERVATION_MODES}, got {observation_mode!r}")
         if adversary_action not in ADVERSARY_ACTIONS:
             raise ValueError(f"adversary_action must be one of {ADVERSARY_ACTIONS}, got {adversary_action!r}")
+        if observation_mode == "classic" and adversary_action != "index":
+            raise ValueError(
+                "observation_mode='classic' gives the adversary PettingZoo's action_mask, which marks the moves "
+                "of a Discrete action: use adversary_action='index' (score actions need no mask: use 'flat')"
+            )
         self.adversary_action = adversary_action
         # PettingZoo's "action_mask" means a Discrete action sampled with it; scores take no mask.
         self._mask_key = "action_mask" if adversary_action == "index" else "allowed_subtasks"
@@ -256,6 +268,20 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
         }
         if observation_mode == "flat":
             self.observation_spaces = {a: spaces.flatten_space(s) for a, s in self._dict_spaces.items()}
+        elif observation_mode == "classic":
+            # PettingZoo's classic games' form for the adversary: its view flattened, and its legal moves.
+            self._adversary_view = spaces.Dict(
+                {key: space for key, space in self._dict_spaces[ADVERSARY].items() if key != self._mask_key}
+            )
+            self.observation_spaces = {
+                OPTIONS: spaces.flatten_space(options_space),
+                ADVERSARY: spaces.Dict(
+                    {
+                        "observation": spaces.flatten_space(self._adversary_view),
+                        "action_mask": self._dict_spaces[ADVERSARY][self._mask_key],
+                    }
+                ),
+            }
         else:
             self.observation_spaces = dict(self._dict_spaces)
         self._state_parts = spaces.Tuple((self._dict_spaces[OPTIONS], self._dict_spaces[ADVERSARY]))
@@ -359,8 +385,11 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
         if not self._has_reset:
             raise RuntimeError("call reset() before observe()")
         observation = self._dict_observe(agent)
-        if self.observation_mode == "flat":
+        if self.observation_mode == "flat" or (self.observation_mode == "classic" and agent == OPTIONS):
             return spaces.flatten(self._dict_spaces[agent], observation)
+        if self.observation_mode == "classic":
+            mask = observation.pop(self._mask_key)
+            return {"observation": spaces.flatten(self._adversary_view, observation), "action_mask": mask}
         return observation
 
     def state(self) -> np.ndarray:
