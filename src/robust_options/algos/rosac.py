@@ -776,10 +776,13 @@ class ROSAC(OffPolicyAlgorithm):
             self.logger.record(f"rollout/adversary_choices/{name}", int(choices))
 
     def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1):
-        """SB3's exploration, with the per-subtask warm-up of ``update_schedule="per_subtask"``.
+        """SB3's exploration, with the per-subtask warm-up of ``update_schedule="per_subtask"`` and
+        the episodes ``deterministic_rollouts`` acts deterministically.
 
-        There, an env whose current subtask has fewer than ``learning_starts`` rows of its own in
-        the buffer acts uniformly at random; the others act with the policy.
+        With ``"per_subtask"``, an env whose current subtask has fewer than ``learning_starts`` rows
+        of its own in the buffer acts uniformly at random; the others act with the policy. Past its
+        warm-up, an env whose episode drew a deterministic rollout acts as ``predict(...,
+        deterministic=True)`` does.
         """
         assert self._last_obs is not None
         if self.update_schedule != "per_subtask":
