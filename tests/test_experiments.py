@@ -640,25 +640,29 @@ def test_cli_reproduce_refuses_a_bad_spec_with_its_line_and_aggregates_a_sweep(t
     assert (tmp_path / "sweep" / "summary.md").is_file() and "summary.md" in done.stdout
 
 
-COMMITTED = Path(__file__).resolve().parent.parent / "benchmarks" / "results" / "reproduce"
-
-
-@pytest.mark.parametrize(
-    "sweep", sorted(p.parent.name for p in COMMITTED.glob("*/summary.json")) or ["<none>"], ids=str
+RESULTS = Path(__file__).resolve().parent.parent / "benchmarks" / "results"
+# The paper's figures and diagnoses (reproduce/), and the benchmark suite beyond the paper (suite/).
+COMMITTED_SWEEPS = sorted(
+    str(p.parent.relative_to(RESULTS))
+    for folder in ("reproduce", "suite")
+    for p in (RESULTS / folder).glob("*/summary.json")
 )
+
+
+@pytest.mark.parametrize("sweep", COMMITTED_SWEEPS or ["<none>"], ids=str)
 def test_committed_sweeps_hold_the_runs_their_summaries_count(sweep, tmp_path):
     """Each committed sweep's summary is what its committed runs aggregate to, so a finished run
     whose run.json or eval.csv was left out of the repository (where `reproduce` could not skip it)
     shows here."""
     if sweep == "<none>":
         pytest.skip("no committed sweep")
-    committed = json.loads((COMMITTED / sweep / "summary.json").read_text())
-    manifest = json.loads((COMMITTED / sweep / "sweep.json").read_text())
-    copy = tmp_path / sweep
+    committed = json.loads((RESULTS / sweep / "summary.json").read_text())
+    manifest = json.loads((RESULTS / sweep / "sweep.json").read_text())
+    copy = tmp_path / "sweep"
     copy.mkdir()
     (copy / "sweep.json").write_text(json.dumps(manifest))
     for run in manifest["runs"]:
-        folder, target = COMMITTED / sweep / run["folder"], copy / run["folder"]
+        folder, target = RESULTS / sweep / run["folder"], copy / run["folder"]
         if committed["methods"][run["key"]]["runs"][str(run["seed"])] == "finished":
             assert (folder / "run.json").is_file() and (folder / "eval.csv").is_file(), f"{folder} is not committed"
         for name in ("run.json", "eval.csv"):
