@@ -25,6 +25,7 @@ nav:
       - AROSAC, DAGGER, NAIVE: arosac.md
       - MADDPG, PAIRED: baselines.md
   - Reproducing the paper: reproduce.md
+  - Findings, claim by claim: findings.md
   - Evaluation: evaluation.md
   - Ecosystem: ecosystem.md
   - Command line: cli.md
