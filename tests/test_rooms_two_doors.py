@@ -63,6 +63,17 @@ def test_up_through_the_left_door_completes_and_then_crashes_whatever_the_next_m
     assert terminated and info["crashed"] and reward < -25.0
 
 
+def test_the_trap_corner_is_a_start_state_whose_first_move_crashes():
+    """AROSAC's start-state set D collects the states subtasks start in, the trap corner among them."""
+    env = TwoDoorRoomsEnv()
+    observation, _ = start(env, TRAP, LEFT)
+    assert np.allclose(observation["observation"] * 6.0, TRAP)
+    _, reward, terminated, _, info = env.step([0.5, 0.0])
+    assert terminated and info["crashed"] and reward < -25.0
+    with pytest.raises(ValueError, match="inside a wall"):
+        start(env, (-5.9, -5.9), LEFT)  # elsewhere in the wall: refused as before
+
+
 def test_left_and_right_jumps_rotate_as_on_rooms():
     env = TwoDoorRoomsEnv()
     start(env, (-4.8, 0.3), LEFT, task=("left", "up"))

@@ -381,13 +381,14 @@ class RoomsEnv(MultiTaskEnv[np.ndarray]):
         if not np.isfinite(position).all():
             raise ValueError(f"initial_state must be finite, got {tuple(position)}")
         x, y = float(position[0]), float(position[1])
-        if not self._point_is_free(x, y):
+        if not self._can_start_at(x, y):
             raise ValueError(f"initial_state {tuple(position)} lies inside a wall, on an obstacle or outside the cell")
         if _completes(x, y, subtask):
             raise ValueError(f"initial_state {tuple(position)} already completes subtask {self.subtasks[subtask]!r}")
         return position.copy()
 
-    def _point_is_free(self, x: float, y: float) -> bool:
+    def _can_start_at(self, x: float, y: float) -> bool:
+        """Whether a subtask may start at (x, y): on Rooms, every state a jump reaches is free space."""
         return point_is_free(x, y)
 
     def _transition(self, state: np.ndarray, action: np.ndarray, subtask: int):

@@ -201,8 +201,16 @@ class TwoDoorRoomsEnv(RoomsEnv):
         """The NAIVE baseline's hand-chosen start distribution: the whole bottom door (the authors' ``reset``)."""
         return np.array([self.np_random.uniform(-HALF_DOOR, HALF_DOOR), self.np_random.uniform(-5.0, -HALF_ROOM)])
 
-    def _point_is_free(self, x: float, y: float) -> bool:
+    def _can_start_at(self, x: float, y: float) -> bool:
         return point_is_free(x, y)
+
+    def _check_initial_state(self, state: Any, subtask: int) -> np.ndarray:
+        # The trap corner the left top door jumps to is a state the env reaches (AROSAC's start-state
+        # set D holds it): accepted as a start in any subtask, though it lies in the wall (and beyond
+        # left's completion line); the first move from it crashes, as after the jump.
+        if np.shape(state) == (2,) and tuple(np.asarray(state).tolist()) == TRAP:
+            return np.array(TRAP)
+        return super()._check_initial_state(state, subtask)
 
     def _transition(self, state: np.ndarray, action: np.ndarray, subtask: int):
         nx, ny, reward, crashed = _two_doors_step(
