@@ -24,6 +24,7 @@ __all__ = [
     "atomic_path",
     "atomic_write",
     "is_temporary",
+    "json_data",
     "remove_temporaries",
     "save_model_atomic",
     "write_json_atomic",

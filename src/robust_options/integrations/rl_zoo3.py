@@ -53,7 +53,9 @@ import numpy as np
 from robust_options._validation import positive_int
 
 __all__ = [
+    "COMMANDS",
     "ZOO_ALGORITHMS",
+    "ZOO_CONFIGS",
     "RobustObjective",
     "config_path",
     "convert_robust_params",
