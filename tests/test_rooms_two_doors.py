@@ -151,3 +151,23 @@ def test_the_exhaustive_adversary_finds_the_trap_and_the_right_door_is_robust():
     assert trapped.success_rate == 0.0 and trapped.search["mean_task_success_rate"] == pytest.approx(trap_rate)
     mcts = evaluate(DoorPolicy(up_x=-2.0), ENV_ID, "mcts", adversary_kwargs={"n_simulations": 50}, **kwargs)
     assert mcts.success_rate == 0.0 and mcts.worst_task is not None and "up" in mcts.worst_task[:-1]
+
+
+def test_the_authors_rules_agree_move_by_move():
+    """Crashes, rewards, completions and jumps against keyshor/rosac's rooms_two_doors/mode.py, where a
+    checkout is given (``ROSAC_REFERENCE``: the folder holding ``hybrid_gym/``); its imports are stubbed."""
+    import importlib.util
+    import os
+    from pathlib import Path
+
+    reference = os.environ.get("ROSAC_REFERENCE")
+    if not reference:
+        pytest.skip("set ROSAC_REFERENCE to a checkout of keyshor/rosac to compare with the authors' code")
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "diff_two_doors.py"
+    spec = importlib.util.spec_from_file_location("diff_two_doors", script)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    counts = module.compare(Path(reference), moves=5000, seed=1)["counts"]
+    assert all(count["mismatches"] == 0 for count in counts.values()), counts
+    assert counts["crash"]["compared"] == 5000 and counts["jump"]["compared"] > 20
