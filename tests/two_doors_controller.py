@@ -7,20 +7,11 @@ lie off the integer grid, so no step ends on a completion boundary (float32 obse
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from rooms_controller import action_towards  # the same robot: the move towards a waypoint
+
 LEFT, RIGHT, UP = 0, 1, 2
-
-
-def action_towards(x: float, y: float, target_x: float, target_y: float) -> tuple[float, float]:
-    """Move straight towards the target by at most 1 (backwards for westward moves: headings span +-pi/2)."""
-    dx, dy = target_x - x, target_y - y
-    speed = min(1.0, math.hypot(dx, dy))
-    if dx < 0:
-        return -speed, math.atan2(-dy, -dx) / (math.pi / 2)
-    return speed, math.atan2(dy, dx) / (math.pi / 2)
 
 
 class DoorPolicy:
@@ -39,7 +30,7 @@ class DoorPolicy:
         actions = []
         for (x, y), subtask in zip(positions, np.asarray(observation["subtask"]).reshape(-1)):
             first, last = self.waypoints[int(subtask)]
-            actions.append(action_towards(x, y, *(first if y < first[1] - 1e-3 else last)))
+            actions.append(action_towards(np.array([x, y]), first if y < first[1] - 1e-3 else last))
         return np.array(actions), None
 
     def act(self, observation) -> np.ndarray:
