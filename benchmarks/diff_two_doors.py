@@ -27,13 +27,7 @@ import numpy as np
 
 import robust_options  # noqa: F401  (registers the envs)
 from robust_options._io import write_report
-from robust_options.envs.rooms_two_doors import (
-    TwoDoorRoomsEnv,
-    _completes,
-    _jump_point,
-    _two_doors_step,
-    point_is_free,
-)
+from robust_options.envs.rooms_two_doors import TWO_DOORS_LAYOUT as LAYOUT
 
 SUBTASKS = ("left", "right", "up")
 RESULTS = Path(__file__).resolve().parent / "results" / "suite" / "two_doors"
@@ -110,7 +104,7 @@ def start_points(rng: np.random.Generator, n: int) -> np.ndarray:
             x, y = np.asarray(centre) + rng.uniform(-1.2, 1.2, 2)
         else:
             x, y = rng.uniform(-6.0, 6.0, 2)
-        if point_is_free(x, y) and not any(_completes(x, y, s) for s in range(3)):
+        if LAYOUT.point_is_free(x, y) and not any(LAYOUT.completes(x, y, s) for s in range(3)):
             points.append((x, y))
     return np.array(points)
 
@@ -136,7 +130,7 @@ def compare(reference: Path, moves: int, seed: int) -> dict[str, Any]:
         state = ((x, y), (x, y))
         theirs = mode._step_fn(state, action)
         their_crash = not mode.is_safe(theirs)
-        nx, ny, reward, crashed = _two_doors_step(x, y, float(action[0]), float(action[1]), int(subtask))
+        nx, ny, reward, crashed = LAYOUT.move(x, y, float(action[0]), float(action[1]), int(subtask))
         where = dict(start=(round(x, 4), round(y, 4)), action=np.round(action, 4).tolist(), subtask=SUBTASKS[subtask])
         tally("crash", their_crash == crashed, {**where, "theirs": their_crash, "ours": crashed})
         if their_crash or crashed:
@@ -144,11 +138,11 @@ def compare(reference: Path, moves: int, seed: int) -> dict[str, Any]:
         their_reward = float(mode._reward_fn(state, action, theirs))
         tally("reward", abs(their_reward - reward) < 1e-9, {**where, "theirs": their_reward, "ours": reward})
         their_done = mode.completed_task(np.array(theirs[1])) == SUBTASKS[subtask]
-        ours_done = bool(_completes(nx, ny, int(subtask)))
+        ours_done = LAYOUT.completes(nx, ny, int(subtask))
         tally("completion", their_done == ours_done, {**where, "theirs": their_done, "ours": ours_done})
         if their_done and ours_done:
             their_jump = np.asarray(mode.mode_transition(np.array(theirs[1]), SUBTASKS[subtask]), dtype=float)
-            ours = np.asarray(_jump_point(nx, ny, int(subtask)))
+            ours = np.asarray(LAYOUT.jump_point(nx, ny, int(subtask)))
             tally(
                 "jump",
                 bool(np.allclose(their_jump, ours)),
@@ -164,7 +158,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=RESULTS / "differential")
     args = parser.parse_args(argv)
-    TwoDoorRoomsEnv()  # compiles the kernels before the loop
     result = compare(args.reference, args.moves, args.seed)
     result["command"] = "python benchmarks/diff_two_doors.py " + " ".join(sys.argv[1:] if argv is None else argv)
     lines = ["# RobustTwoDoorRooms-v0 against keyshor/rosac's rooms_two_doors", "", f"`{result['command']}`", ""]

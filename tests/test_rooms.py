@@ -14,7 +14,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import robust_options  # noqa: F401  (registers the envs)
 from robust_options.envs.env_checker import check_subtask_functions
-from robust_options.envs.rooms import RoomsEnv, point_is_free, segment_is_safe
+from robust_options.envs.rooms import ROOMS_LAYOUT, RoomsEnv
 from rooms_controller import safe_action
 
 LEFT, RIGHT, UP = 0, 1, 2
@@ -174,6 +174,30 @@ def test_obstacle_bars_crash():
     assert terminated
 
 
+class OpenRoomsEnv(RoomsEnv):
+    """Rooms without the obstacle, and whose ``up`` exit left of the door's middle jumps to a trap."""
+
+    layout = ROOMS_LAYOUT._replace(
+        obstacles=np.zeros((0, 4)), trap_below_x=np.array([-math.inf, -math.inf, 0.0]), trap=np.array([-6.0, -6.0])
+    )
+
+
+def test_a_layout_of_ones_own_drives_moves_jumps_and_relabelling():
+    env = OpenRoomsEnv()
+    start(env, (-1.5, -2.5), UP)
+    _, _, terminated, _, info = env.step(DOWN_ACTION)  # where Rooms' horizontal bar was: free
+    assert not terminated and not info["crashed"]
+    assert RoomsEnv.layout.obstacles.shape == (2, 4)  # Rooms itself is unchanged
+    # up through the door's left half lands on the trap; through its right half, in the next bottom door.
+    for x, expected in ((-0.5, (-6.0, -6.0)), (0.5, (0.5, -4.5))):
+        obs, _ = start(env, (x, 4.5), UP)
+        _, _, _, _, info = env.step(UP_ACTION)
+        assert info["subtask_completed"]
+        jumped = env.subtask_functions.jump(info["completion_observation"][None], UP, 0)[0] * 6
+        np.testing.assert_allclose(jumped, expected, atol=1e-5)
+    check_subtask_functions(OpenRoomsEnv(), steps=200)
+
+
 def test_side_lane_is_entered_from_the_left_half_and_left_only_to_the_west():
     env = RoomsEnv()
     start(env, (-0.5, -4.5), UP)
@@ -192,11 +216,11 @@ def test_side_lane_is_entered_from_the_left_half_and_left_only_to_the_west():
 
 def test_corner_cuts_crash():
     # The reference's example: both end points are clear, the segment crosses the vertical bar.
-    assert point_is_free(0.2, -3.2) and point_is_free(-0.3, -2.9)
-    assert not segment_is_safe(0.2, -3.2, -0.3, -2.9)
+    assert ROOMS_LAYOUT.point_is_free(0.2, -3.2) and ROOMS_LAYOUT.point_is_free(-0.3, -2.9)
+    assert not ROOMS_LAYOUT.segment_is_safe(0.2, -3.2, -0.3, -2.9)
     # A wall corner: from the top passage into the room, cutting the corner at (1, 4).
-    assert point_is_free(0.9, 4.5) and point_is_free(1.6, 3.8)
-    assert not segment_is_safe(0.9, 4.5, 1.6, 3.8)
+    assert ROOMS_LAYOUT.point_is_free(0.9, 4.5) and ROOMS_LAYOUT.point_is_free(1.6, 3.8)
+    assert not ROOMS_LAYOUT.segment_is_safe(0.9, 4.5, 1.6, 3.8)
     env = RoomsEnv()
     start(env, (0.2, -3.2), UP)
     dx, dy = -0.5, 0.3
@@ -208,8 +232,8 @@ def test_corner_cuts_crash():
 
 
 def test_touching_a_wall_face_from_inside_is_safe():
-    assert segment_is_safe(2.0, 3.5, 2.5, 4.0)  # ends on the wall line y = 4
-    assert segment_is_safe(-4.0, 2.0, -4.0, 3.0)  # slides along the left wall line
+    assert ROOMS_LAYOUT.segment_is_safe(2.0, 3.5, 2.5, 4.0)  # ends on the wall line y = 4
+    assert ROOMS_LAYOUT.segment_is_safe(-4.0, 2.0, -4.0, 3.0)  # slides along the left wall line
 
 
 def _free_oracle(x: float, y: float) -> bool:
@@ -253,7 +277,7 @@ def test_segment_test_agrees_with_dense_sampling(x0, y0, dx, dy):
     samples = np.linspace(0.0, 1.0, 4001)
     sampled_free = all(_free_oracle(x0 + s * dx, y0 + s * dy) for s in samples)
     expected = sampled_free and not _crosses_bar(x0, y0, x1, y1)
-    assert segment_is_safe(x0, y0, x1, y1) == expected
+    assert ROOMS_LAYOUT.segment_is_safe(x0, y0, x1, y1) == expected
 
 
 # ----------------------------------------------------------------------------- jumps
@@ -317,7 +341,7 @@ def test_subtask_functions_match_the_env_for_every_subtask():
         position = rng.uniform(-4, 4, size=2)
         action = rng.uniform(-1, 1, size=2)
         for subtask in range(3):
-            if not point_is_free(*position) or env.subtask_functions.is_complete(position / 6, subtask)[0]:
+            if not ROOMS_LAYOUT.point_is_free(*position) or env.subtask_functions.is_complete(position / 6, subtask)[0]:
                 continue
             obs, _ = start(env, position, subtask)
             next_obs, reward, terminated, _, info = env.step(action)

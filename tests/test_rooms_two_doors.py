@@ -15,7 +15,8 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import robust_options  # noqa: F401  (registers the envs)
 from robust_options.envs.env_checker import check_multitask_env, check_subtask_functions
-from robust_options.envs.rooms_two_doors import TRAP, TwoDoorRoomsEnv, point_is_free, segment_is_safe
+from robust_options.envs.rooms_two_doors import TRAP, TwoDoorRoomsEnv
+from robust_options.envs.rooms_two_doors import TWO_DOORS_LAYOUT as LAYOUT
 from robust_options.eval import evaluate
 from two_doors_controller import DoorPolicy
 
@@ -30,17 +31,18 @@ def start(env: TwoDoorRoomsEnv, position, subtask, **options):
 
 def test_free_space_has_two_top_doors_and_no_obstacle():
     for point in [(0.0, 0.0), (-2.0, 5.0), (2.0, 5.0), (0.0, -5.0), (-5.0, 0.0), (5.0, 0.0), (-0.5, -3.5)]:
-        assert point_is_free(*point), point
+        assert LAYOUT.point_is_free(*point), point
     # Between the top doors, beside the bottom door, beside the side doors, outside the cell, the trap corner.
     for point in [(0.0, 5.0), (-4.0, 5.0), (4.0, 5.0), (-2.0, -5.0), (-5.0, 2.0), (0.0, 6.5), TRAP]:
-        assert not point_is_free(*point), point
+        assert not LAYOUT.point_is_free(*point), point
     # Rooms' L-shaped obstacle is absent: straight up from the left half of the bottom door is free.
-    assert segment_is_safe(-0.5, -5.5, -0.5, -2.0)
+    assert LAYOUT.segment_is_safe(-0.5, -5.5, -0.5, -2.0)
     # Through the wall between the two doors: a crash; through either door: safe.
-    assert not segment_is_safe(0.0, 3.9, 0.0, 4.9)
-    assert segment_is_safe(2.0, 3.9, 2.0, 4.9) and segment_is_safe(-2.0, 3.9, -2.0, 4.9)
+    assert not LAYOUT.segment_is_safe(0.0, 3.9, 0.0, 4.9)
+    assert LAYOUT.segment_is_safe(2.0, 3.9, 2.0, 4.9) and LAYOUT.segment_is_safe(-2.0, 3.9, -2.0, 4.9)
     # Both end points free, the segment crossing the wall left of the right door (at x = 0.8): a crash.
-    assert point_is_free(0.4, 3.6) and point_is_free(1.4, 4.6) and not segment_is_safe(0.4, 3.6, 1.4, 4.6)
+    assert LAYOUT.point_is_free(0.4, 3.6) and LAYOUT.point_is_free(1.4, 4.6)
+    assert not LAYOUT.segment_is_safe(0.4, 3.6, 1.4, 4.6)
 
 
 def test_up_through_the_right_door_completes_and_enters_the_next_bottom_door():
@@ -110,7 +112,7 @@ def test_start_states_span_the_bottom_door_s_top():
     heading=st.floats(-1.0, 1.0),
 )
 def test_subtask_functions_agree_with_the_env(x, y, subtask, speed, heading):
-    if not point_is_free(x, y):
+    if not LAYOUT.point_is_free(x, y):
         return
     env = TwoDoorRoomsEnv()
     functions = env.subtask_functions

@@ -55,7 +55,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
@@ -65,7 +65,7 @@ from robust_options._validation import real_array
 from robust_options.envs.core import Adversary, MultiTaskEnv
 from robust_options.envs.rendering import Canvas
 
-__all__ = ["ROOM_SUBTASKS", "RoomsEnv", "RoomsSubtaskFunctions"]
+__all__ = ["ROOMS_LAYOUT", "ROOM_SUBTASKS", "RoomLayout", "RoomsEnv", "RoomsSubtaskFunctions"]
 
 ROOM_SUBTASKS = ("left", "right", "up")
 
@@ -148,12 +148,6 @@ def _touches_axis_segment(x0, y0, dx, dy, sx0, sy0, sx1, sy1):  # pragma: no cov
 
 
 @numba.njit(cache=True)
-def segment_is_safe(x0, y0, x1, y1):  # pragma: no cover - compiled
-    """Whether the straight move (x0, y0) -> (x1, y1) stays in free space and clear of the obstacle."""
-    return segment_in_free_space(x0, y0, x1, y1, _FREE_RECTANGLES, _OBSTACLES)
-
-
-@numba.njit(cache=True)
 def segment_in_free_space(x0, y0, x1, y1, rectangles, obstacles):  # pragma: no cover - compiled
     """Whether the segment (x0, y0) -> (x1, y1) lies in the union of the closed ``rectangles``
     (rows ``x0, x1, y0, y1``) and touches none of the axis-aligned ``obstacles`` (rows ``x0, y0, x1, y1``)."""
@@ -187,67 +181,132 @@ def segment_in_free_space(x0, y0, x1, y1, rectangles, obstacles):  # pragma: no 
 
 
 @numba.njit(cache=True)
-def _completes(x, y, subtask):  # pragma: no cover - compiled
+def _completes(x, y, subtask, directions):  # pragma: no cover - compiled
     """Whether (x, y) lies in F_subtask (beyond the middle of the exit's door passage)."""
-    return EXIT_DIRECTIONS[subtask, 0] * x + EXIT_DIRECTIONS[subtask, 1] * y > COMPLETION_DEPTH
+    return directions[subtask, 0] * x + directions[subtask, 1] * y > COMPLETION_DEPTH
 
 
 @numba.njit(cache=True)
-def _step_reward(x, y, subtask, crashed):  # pragma: no cover - compiled
+def _step_reward(x, y, subtask, crashed, goals):  # pragma: no cover - compiled
     """Reward of a move ending at (x, y) in ``subtask``, without the completion bonus."""
-    reward = -math.hypot(EXIT_CENTRES[subtask, 0] - x, EXIT_CENTRES[subtask, 1] - y) / REWARD_SCALE
+    nearest = math.inf
+    for g in range(goals.shape[1]):
+        nearest = min(nearest, math.hypot(goals[subtask, g, 0] - x, goals[subtask, g, 1] - y))
+    reward = -nearest / REWARD_SCALE
     if crashed:
         reward -= CRASH_PENALTY
     return reward
 
 
 @numba.njit(cache=True)
-def _jump_point(x, y, completed):  # pragma: no cover - compiled
+def _jump_point(x, y, completed, rotations, shifts, trap_below_x, trap):  # pragma: no cover - compiled
     """Change of coordinates into the next room after leaving through ``completed``'s exit."""
-    r = JUMP_ROTATIONS[completed]
-    return r[0, 0] * x + r[0, 1] * y, r[1, 0] * x + r[1, 1] * y - ROOM_SHIFT
+    if x < trap_below_x[completed]:
+        return trap[0], trap[1]
+    r = rotations[completed]
+    # Subtracting the shift (not adding its negative) keeps Rooms' x' = r00 x + r01 y bit for bit (-0.0 - 0.0).
+    return r[0, 0] * x + r[0, 1] * y - shifts[completed, 0], r[1, 0] * x + r[1, 1] * y - shifts[completed, 1]
 
 
 @numba.njit(cache=True)
-def _rooms_step(x, y, speed, heading, subtask):  # pragma: no cover - compiled
+def _move(x, y, speed, heading, subtask, rectangles, obstacles, goals):  # pragma: no cover - compiled
     """One move: (x', y', reward without bonus, crashed)."""
     theta = heading * (math.pi / 2.0)
     nx = x + speed * math.cos(theta)
     ny = y + speed * math.sin(theta)
-    crashed = not segment_is_safe(x, y, nx, ny)
-    return nx, ny, _step_reward(nx, ny, subtask, crashed), crashed
+    crashed = not segment_in_free_space(x, y, nx, ny, rectangles, obstacles)
+    return nx, ny, _step_reward(nx, ny, subtask, crashed, goals), crashed
 
 
 @numba.njit(cache=True)
-def _batch_reward(positions, crashed, subtask, bonus):  # pragma: no cover - compiled
+def _batch_reward(positions, crashed, subtask, bonus, goals, directions):  # pragma: no cover - compiled
     out = np.empty(positions.shape[0])
     for i in range(positions.shape[0]):
         x, y, s = positions[i, 0], positions[i, 1], subtask[i]
-        out[i] = _step_reward(x, y, s, crashed[i])
-        if not crashed[i] and _completes(x, y, s):
+        out[i] = _step_reward(x, y, s, crashed[i], goals)
+        if not crashed[i] and _completes(x, y, s, directions):
             out[i] += bonus
     return out
 
 
 @numba.njit(cache=True)
-def _batch_completes(positions, subtask):  # pragma: no cover - compiled
+def _batch_completes(positions, subtask, directions):  # pragma: no cover - compiled
     out = np.empty(positions.shape[0], dtype=np.bool_)
     for i in range(positions.shape[0]):
-        out[i] = _completes(positions[i, 0], positions[i, 1], subtask[i])
+        out[i] = _completes(positions[i, 0], positions[i, 1], subtask[i], directions)
     return out
 
 
 @numba.njit(cache=True)
-def _batch_jump(positions, completed):  # pragma: no cover - compiled
+def _batch_jump(positions, completed, rotations, shifts, trap_below_x, trap):  # pragma: no cover - compiled
     out = np.empty_like(positions)
     for i in range(positions.shape[0]):
-        out[i, 0], out[i, 1] = _jump_point(positions[i, 0], positions[i, 1], completed[i])
+        out[i, 0], out[i, 1] = _jump_point(
+            positions[i, 0], positions[i, 1], completed[i], rotations, shifts, trap_below_x, trap
+        )
     return out
 
 
-def point_is_free(x: float, y: float) -> bool:
-    """Whether (x, y) lies in the free space (interior or a door passage) and off the obstacle."""
-    return bool(segment_is_safe(float(x), float(y), float(x), float(y)))
+class RoomLayout(NamedTuple):
+    """A room of the Rooms family as arrays, which the compiled kernels read: the one place of its rules.
+
+    Attributes:
+        free_rectangles: ``(n, 4)`` closed rectangles ``x0, x1, y0, y1`` whose union is the free space.
+        obstacles: ``(m, 4)`` axis-aligned segments ``x0, y0, x1, y1`` that no move may touch.
+        goals: ``(S, G, 2)`` per subtask, the points whose nearest one the reward measures (a subtask
+            with fewer goals repeats one).
+        exit_directions: ``(S, 2)``: subtask ``s`` is complete where ``exit_directions[s] . p > 5``.
+        jump_rotations: ``(S, 2, 2)`` and ``jump_shifts``: ``(S, 2)``: leaving through ``s`` maps ``p``
+            to ``R_s p - shift_s``, ...
+        trap_below_x: ``(S,)`` ... except that leaving ``s`` with ``x`` below ``trap_below_x[s]`` lands
+            on ``trap`` (``-inf``: never).
+        trap: ``(2,)`` the point such jumps land on.
+    """
+
+    free_rectangles: np.ndarray
+    obstacles: np.ndarray
+    goals: np.ndarray
+    exit_directions: np.ndarray
+    jump_rotations: np.ndarray
+    jump_shifts: np.ndarray
+    trap_below_x: np.ndarray
+    trap: np.ndarray
+
+    def segment_is_safe(self, x0: float, y0: float, x1: float, y1: float) -> bool:
+        """Whether the straight move (x0, y0) -> (x1, y1) stays in free space and clear of the obstacles."""
+        return bool(
+            segment_in_free_space(float(x0), float(y0), float(x1), float(y1), self.free_rectangles, self.obstacles)
+        )
+
+    def point_is_free(self, x: float, y: float) -> bool:
+        """Whether (x, y) lies in the free space (interior or a door passage) and off the obstacles."""
+        return self.segment_is_safe(x, y, x, y)
+
+    def move(self, x: float, y: float, speed: float, heading: float, subtask: int) -> tuple[float, float, float, bool]:
+        """One move from (x, y) in ``subtask``: ``(x', y', reward without the completion bonus, crashed)``."""
+        return _move(x, y, speed, heading, subtask, self.free_rectangles, self.obstacles, self.goals)
+
+    def completes(self, x: float, y: float, subtask: int) -> bool:
+        """Whether (x, y) lies in ``subtask``'s final set."""
+        return bool(_completes(float(x), float(y), subtask, self.exit_directions))
+
+    def jump_point(self, x: float, y: float, completed: int) -> tuple[float, float]:
+        """Where (x, y) lands in the next room after leaving through ``completed``'s exit."""
+        return _jump_point(
+            float(x), float(y), completed, self.jump_rotations, self.jump_shifts, self.trap_below_x, self.trap
+        )
+
+
+ROOMS_LAYOUT = RoomLayout(
+    free_rectangles=_FREE_RECTANGLES,
+    obstacles=_OBSTACLES,
+    goals=EXIT_CENTRES[:, None, :],
+    exit_directions=EXIT_DIRECTIONS,
+    jump_rotations=JUMP_ROTATIONS,
+    jump_shifts=np.array([[0.0, ROOM_SHIFT]] * len(ROOM_SUBTASKS)),
+    trap_below_x=np.full(len(ROOM_SUBTASKS), -math.inf),
+    trap=np.zeros(2),
+)
 
 
 def _rows(observation: Any, *per_row: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -267,30 +326,40 @@ def _per_row(a: np.ndarray, n: int) -> np.ndarray:
 
 
 class RoomsSubtaskFunctions:
-    """Batched per-subtask reward, completion test and jump of Rooms, on observations (position / 6).
+    """Batched per-subtask reward, completion test and jump of a Rooms-family room, on observations (position / 6).
 
     Picklable and stateless, so algorithms can hold it apart from the env (e.g. with subprocess envs).
+
+    Args:
+        completion_bonus: B, added on a completing step.
+        layout: the room (default: Rooms').
     """
 
-    def __init__(self, completion_bonus: float = COMPLETION_BONUS) -> None:
+    def __init__(self, completion_bonus: float = COMPLETION_BONUS, layout: RoomLayout = ROOMS_LAYOUT) -> None:
         self.completion_bonus = float(completion_bonus)
+        self.layout = layout
 
     def reward(self, observation, action, next_observation, crashed, subtask) -> np.ndarray:
         """The env's reward of each step in ``subtask`` (bonus and crash penalty included)."""
         positions, crashed, subtask = _rows(
             next_observation, np.asarray(crashed, dtype=np.bool_), np.asarray(subtask, dtype=np.int64)
         )
-        return _batch_reward(positions, crashed, subtask, self.completion_bonus)
+        layout = self.layout
+        return _batch_reward(positions, crashed, subtask, self.completion_bonus, layout.goals, layout.exit_directions)
 
     def is_complete(self, observation, subtask) -> np.ndarray:
         """Whether each observation lies in ``F_subtask``."""
         positions, subtask = _rows(observation, np.asarray(subtask, dtype=np.int64))
-        return _batch_completes(positions, subtask)
+        return _batch_completes(positions, subtask, self.layout.exit_directions)
 
     def jump(self, observation, completed_subtask, next_subtask) -> np.ndarray:
         """The observation after the jump out of ``completed_subtask`` (independent of ``next_subtask``)."""
         positions, completed = _rows(observation, np.asarray(completed_subtask, dtype=np.int64))
-        return (_batch_jump(positions, completed) / OBSERVATION_SCALE).astype(np.float32)
+        layout = self.layout
+        jumped = _batch_jump(
+            positions, completed, layout.jump_rotations, layout.jump_shifts, layout.trap_below_x, layout.trap
+        )
+        return (jumped / OBSERVATION_SCALE).astype(np.float32)
 
 
 _COLORS = {
@@ -300,6 +369,7 @@ _COLORS = {
     "left": (60, 110, 220),
     "right": (235, 190, 30),
     "up": (150, 150, 150),
+    "trap": (200, 30, 30),
     "start": (60, 170, 80),
     "path": (30, 30, 30),
     "robot": (220, 60, 20),
@@ -327,6 +397,8 @@ class RoomsEnv(MultiTaskEnv[np.ndarray]):
     # A move ends within one unit of the cell (|x|, |y| <= 7), at most sqrt(12^2 + 7^2) from an exit
     # centre; the reward is 0 at the centre itself, and a crash costs CRASH_PENALTY more.
     reward_bounds = (-math.hypot(HALF_CELL + 1.0 + 5.0, HALF_CELL + 1.0) / REWARD_SCALE - CRASH_PENALTY, 0.0)
+    # The room's rules (free space, obstacles, goals, final sets, jumps); a Rooms-family env sets its own.
+    layout: RoomLayout = ROOMS_LAYOUT
 
     def __init__(
         self,
@@ -355,7 +427,7 @@ class RoomsEnv(MultiTaskEnv[np.ndarray]):
             adversary=adversary,
             render_mode=render_mode,
         )
-        self._subtask_functions = RoomsSubtaskFunctions(self.completion_bonus)
+        self._subtask_functions = RoomsSubtaskFunctions(self.completion_bonus, self.layout)
         self.render_size = int(render_size)
 
     @property
@@ -383,25 +455,25 @@ class RoomsEnv(MultiTaskEnv[np.ndarray]):
         x, y = float(position[0]), float(position[1])
         if not self._can_start_at(x, y):
             raise ValueError(f"initial_state {tuple(position)} lies inside a wall, on an obstacle or outside the cell")
-        if _completes(x, y, subtask):
+        if self.layout.completes(x, y, subtask):
             raise ValueError(f"initial_state {tuple(position)} already completes subtask {self.subtasks[subtask]!r}")
         return position.copy()
 
     def _can_start_at(self, x: float, y: float) -> bool:
         """Whether a subtask may start at (x, y): on Rooms, every state a jump reaches is free space."""
-        return point_is_free(x, y)
+        return self.layout.point_is_free(x, y)
 
     def _transition(self, state: np.ndarray, action: np.ndarray, subtask: int):
-        nx, ny, reward, crashed = _rooms_step(
+        nx, ny, reward, crashed = self.layout.move(
             float(state[0]), float(state[1]), float(action[0]), float(action[1]), subtask
         )
         return np.array([nx, ny]), reward, crashed
 
     def _is_complete(self, state: np.ndarray, subtask: int) -> bool:
-        return bool(_completes(float(state[0]), float(state[1]), subtask))
+        return self.layout.completes(state[0], state[1], subtask)
 
     def _jump(self, state: np.ndarray, completed: int, next_subtask: int) -> np.ndarray:
-        return np.array(_jump_point(float(state[0]), float(state[1]), completed))
+        return np.array(self.layout.jump_point(state[0], state[1], completed))
 
     def _jump_candidates(self, state: np.ndarray, completed: int) -> list[np.ndarray]:
         jumped = self._jump(state, completed, 0)
@@ -421,15 +493,11 @@ class RoomsEnv(MultiTaskEnv[np.ndarray]):
             size=self.render_size,
             background=_COLORS["wall"],
         )
-        for x0, x1, y0, y1 in _FREE_RECTANGLES:
+        for x0, x1, y0, y1 in self.layout.free_rectangles:
             canvas.fill_rect(x0, y0, x1, y1, _COLORS["floor"])
-        # Exit regions (where each subtask completes) in the paper's colours.
-        canvas.fill_rect(-HALF_CELL, -HALF_DOOR, -COMPLETION_DEPTH, HALF_DOOR, _COLORS["left"])
-        canvas.fill_rect(COMPLETION_DEPTH, -HALF_DOOR, HALF_CELL, HALF_DOOR, _COLORS["right"])
-        canvas.fill_rect(-HALF_DOOR, COMPLETION_DEPTH, HALF_DOOR, HALF_CELL, _COLORS["up"])
-        canvas.fill_rect(0.0, -HALF_ROOM - 0.15, HALF_DOOR, -HALF_ROOM + 0.15, _COLORS["start"])
+        self._draw_regions(canvas)
         width = max(2.0, self.render_size / 120)
-        for x0, y0, x1, y1 in OBSTACLE_SEGMENTS:
+        for x0, y0, x1, y1 in self.layout.obstacles:
             canvas.lines(np.array([[x0, y0]]), np.array([[x1, y1]]), _COLORS["obstacle"], width)
         if self.state is not None:
             current = self.subtasks[self.current_subtask]
@@ -441,3 +509,10 @@ class RoomsEnv(MultiTaskEnv[np.ndarray]):
             canvas.polyline(self.trace, _COLORS["path"], max(1.0, width / 2))
             canvas.circle(self.state, 0.2, _COLORS["robot"])
         return canvas.image
+
+    def _draw_regions(self, canvas: Canvas) -> None:
+        """Paint the exit regions (where each subtask completes) and the start line onto the floor."""
+        canvas.fill_rect(-HALF_CELL, -HALF_DOOR, -COMPLETION_DEPTH, HALF_DOOR, _COLORS["left"])
+        canvas.fill_rect(COMPLETION_DEPTH, -HALF_DOOR, HALF_CELL, HALF_DOOR, _COLORS["right"])
+        canvas.fill_rect(-HALF_DOOR, COMPLETION_DEPTH, HALF_DOOR, HALF_CELL, _COLORS["up"])
+        canvas.fill_rect(0.0, -HALF_ROOM - 0.15, HALF_DOOR, -HALF_ROOM + 0.15, _COLORS["start"])
