@@ -17,6 +17,7 @@ nav:
       - The multi-task contract: contract.md
       - Rooms: rooms.md
       - Two-door Rooms: two_doors.md
+      - F1/10th Rooms: f110_rooms.md
       - F1/10th: f110.md
       - Finite multi-task MDPs: finite.md
       - The stagewise game: game.md

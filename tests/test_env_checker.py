@@ -21,8 +21,10 @@ from robust_options.envs.env_checker import (
     check_subtask_functions,
     check_time_limits,
 )
+from robust_options.envs.rooms import RoomsEnv
 from rooms_controller import safe_action
 from test_f110_env import follow_the_gap
+from test_f110_rooms import controller_action
 from two_doors_controller import DoorPolicy
 
 
@@ -36,6 +38,7 @@ CONTROLLERS = {
     "RobustRooms-v0": lambda env: safe_action,
     "RobustTwoDoorRooms-v0": lambda env: DoorPolicy(up_x=2.0).act,
     "RobustF110-v0": _f110_policy,
+    "RobustF110Rooms-v0": lambda env: lambda obs: controller_action(env.unwrapped.state, int(obs["subtask"])),
     "RobustGridRooms-v0": lambda env: None,
 }
 
@@ -51,12 +54,22 @@ def test_every_registered_env_passes_the_checker(env_id):
         check_multitask_env(env, steps=300, seed=1)
 
 
+class RoomsWithoutMoves(RoomsEnv):
+    """Rooms naming no completing moves (the base class's hook)."""
+
+    completing_moves = MultiTaskEnv.completing_moves
+
+
 def test_the_checker_warns_when_nothing_was_completed_and_restores_the_adversary():
-    env = gym.make("RobustRooms-v0")
-    before = env.unwrapped.adversary
+    env = RoomsWithoutMoves()
+    before = env.adversary
     with pytest.warns(UserWarning, match="no subtask was completed"):
         assert check_multitask_env(env, steps=50) == 0
-    assert env.unwrapped.adversary is before
+    assert env.adversary is before
+    # Rooms names its completing moves: 50 random steps complete nothing, every subtask is still checked.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert check_multitask_env(gym.make("RobustRooms-v0"), steps=50) == 3
     with pytest.raises(TypeError, match="multi-task contract"):
         check_multitask_env(gym.make("Pendulum-v1"))
 
@@ -270,3 +283,65 @@ def test_each_check_catches_its_broken_env(env_class, check, message):
     with pytest.raises(AssertionError, match=message):
         check_multitask_env(env_class(), policy, steps=200)
     check(LineEnv(), *args[1:])
+
+
+class RoomsReturningAnotherObservation(RoomsEnv):
+    """Rooms whose observation after a jump is not the candidate observation of the chosen subtask."""
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = super().step(action)
+        if info["subtask_completed"] and info["next_subtask"] is not None:
+            observation = {**observation, "observation": observation["observation"] + 0.1}
+        return observation, reward, terminated, truncated, info
+
+
+class RoomsJumpingWrong(RoomsEnv):
+    """Rooms whose jumps (and candidates) disagree with its relabelling functions."""
+
+    def _jump_candidates(self, state, completed):
+        return [c + 0.5 for c in super()._jump_candidates(state, completed)]
+
+
+class RoomsObservingTheCompletedSubtask(RoomsEnv):
+    def step(self, action):
+        observation, reward, terminated, truncated, info = super().step(action)
+        if info["subtask_completed"]:
+            observation = {**observation, "subtask": np.int64(info["completed_subtask"])}
+        return observation, reward, terminated, truncated, info
+
+
+class RoomsWithAMoveThatCrashes(RoomsEnv):
+    def completing_moves(self, subtask):
+        # From inside the room, one unit down: no exit is reached.
+        return [(np.array([0.5, 3.5]), np.array([-1.0, 1.0], dtype=np.float32))]
+
+
+@pytest.mark.parametrize(
+    ("env_class", "message"),
+    [
+        (RoomsReturningAnotherObservation, r"candidate_observations\[next_subtask\] must equal"),
+        (RoomsJumpingWrong, r"subtask_functions.jump into subtask \d disagrees"),
+        (RoomsObservingTheCompletedSubtask, "observed subtask is"),
+        (RoomsWithAMoveThatCrashes, r"completing_moves\(0\).*did not complete"),
+    ],
+)
+def test_completing_moves_catch_a_broken_completion_without_a_policy(env_class, message):
+    # 20 random steps complete nothing on Rooms: only the completing moves reach the broken rule.
+    with pytest.raises(AssertionError, match=message):
+        check_multitask_env(env_class(), steps=20)
+
+
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+def test_every_registered_env_names_completing_moves_that_complete(env_id):
+    # The grid world's moves slip sideways (slip 0.1): no single move completes for certain there.
+    env = gym.make(env_id, **({"slip": 0.0} if env_id == "RobustGridRooms-v0" else {}))
+    multitask = env.unwrapped
+    named = [len(multitask.completing_moves(k)) for k in range(multitask.num_subtasks)]
+    assert min(named) >= 1, f"{env_id} names no completing move for some subtask: {named}"
+    # Each completes (check_completion_info asserts it), and its completion is checked.
+    assert check_completion_info(env, policy=None, steps=1) >= sum(named)
+
+
+def test_a_slippery_grid_names_no_completing_moves():
+    env = gym.make("RobustGridRooms-v0")
+    assert [env.unwrapped.completing_moves(k) for k in range(3)] == [[], [], []]

@@ -129,6 +129,7 @@ def test_the_views_read_the_table():
         "two_doors": "RobustTwoDoorRooms-v0",
         "grid": "RobustGridRooms-v0",
         "f110": "RobustF110-v0",
+        "f110_rooms": "RobustF110Rooms-v0",
     }
     assert default_task_length("RobustF110-v0") == 25 and default_task_length("Unknown-v0") == 5
     rooms = get_env_info("robust_options:RobustRooms-v0")

@@ -33,6 +33,7 @@ from robust_options.envs.rooms import RoomsEnv
 # Imported on first use: the F1/10th and finite modules compile numba kernels or need scipy.
 _LAZY_EXPORTS = {
     "F110Env": "f110",
+    "F110RoomsEnv": "f110",
     "FiniteMultiTaskEnv": "finite",
     "FiniteMultiTaskMDP": "finite",
     "GridRoomsEnv": "finite",

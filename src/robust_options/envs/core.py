@@ -421,6 +421,19 @@ class MultiTaskEnv(gym.Env[dict[str, Any], Any], Generic[StateT], abc.ABC):
         method = getattr(type(self), "sample_naive_initial_state", None)
         return callable(method) and method is not MultiTaskEnv.sample_naive_initial_state
 
+    # ---------------------------------------------------------------- optional hook: moves that complete
+    def completing_moves(self, subtask: int) -> list[tuple[StateT, Any]]:
+        """``(initial_state, action)`` pairs whose one step completes ``subtask`` for certain.
+
+        Optional: the contract checker (:func:`~robust_options.envs.env_checker.check_multitask_env`)
+        starts each pair with ``reset(options={"initial_subtask": subtask, "initial_state": ...})``,
+        so that every subtask's completion, jump and candidate observations are checked without a
+        policy that completes subtasks. Each state must pass ``reset``'s ``initial_state`` check. The
+        base raises ``NotImplementedError``; an empty list says that no single move completes
+        ``subtask`` for certain (a stochastic env).
+        """
+        raise NotImplementedError(f"{type(self).__name__} names no completing moves")
+
     # ---------------------------------------------------------------- hooks for subclasses
     @abc.abstractmethod
     def _sample_initial_state(self, subtask: int) -> StateT:

@@ -18,8 +18,11 @@ library's algorithms read on top of it, on real rollouts:
   as ``initial_state``; where it does not, the hook raises ``NotImplementedError``.
 
 Each raises ``AssertionError`` naming the broken rule. Completions are needed to check most of the
-contract: pass a ``policy`` (observation dict -> action) that completes subtasks when random
-actions do not (``check_multitask_env`` warns when a rollout completed none).
+contract: the checks on completions take one step from each of the env's ``completing_moves`` (an
+optional hook: states from which one action completes a subtask, started through ``reset``'s
+``initial_state``) besides the rollout, so an env that names them is checked on every subtask's
+completion with random actions; for one that does not, pass a ``policy`` (observation dict ->
+action) that completes subtasks (``check_multitask_env`` warns when nothing was completed).
 """
 
 from __future__ import annotations
@@ -109,6 +112,43 @@ def _rollout(env: gym.Env, policy: Policy | None, seed: int, steps: int) -> list
     return out
 
 
+def _completing_steps(env: gym.Env, seed: int) -> list[_Step]:
+    """One step from each of the env's :meth:`~MultiTaskEnv.completing_moves`, every subtask; choices recorded.
+
+    An env that names none (``NotImplementedError``) gives no steps. A named move that does not
+    complete its subtask is an ``AssertionError``.
+    """
+    multitask = get_multitask_env(env)
+    try:
+        moves = [
+            (k, state, action) for k in range(multitask.num_subtasks) for state, action in multitask.completing_moves(k)
+        ]
+    except NotImplementedError:
+        return []
+    previous = multitask.adversary
+    adversary = _RecordingAdversary()
+    multitask.set_adversary(adversary)
+    out: list[_Step] = []
+    try:
+        for i, (subtask, state, action) in enumerate(moves):
+            try:
+                observation, _ = env.reset(seed=seed + i, options={"initial_subtask": subtask, "initial_state": state})
+            except ValueError as error:
+                raise AssertionError(
+                    f"completing_moves({subtask}) names {state!r}, which reset refuses: {error}"
+                ) from None
+            seen = len(adversary.choices)
+            next_observation, reward, terminated, truncated, info = env.step(action)
+            assert bool(info.get("subtask_completed")), (
+                f"completing_moves({subtask}): action {action!r} from {state!r} did not complete the subtask"
+            )
+            choice = adversary.choices[-1] if len(adversary.choices) > seen else None
+            out.append(_Step(observation, action, next_observation, float(reward), terminated, truncated, info, choice))
+    finally:
+        multitask.set_adversary(previous)
+    return out
+
+
 # --------------------------------------------------------------------------------------------
 # The checks.
 # --------------------------------------------------------------------------------------------
@@ -168,12 +208,17 @@ def check_reset_options(env: gym.Env, seed: int = 0) -> None:
 
 
 def check_completion_info(env: gym.Env, policy: Policy | None = None, seed: int = 0, steps: int = 500) -> int:
-    """Every step's ``info``, each completion's keys, shapes, mask, candidates and jump; returns the completions."""
+    """Every step's ``info``, each completion's keys, shapes, mask, candidates and jump; returns the completions.
+
+    The steps are a rollout of ``policy`` and one step from each of the env's completing moves
+    (:meth:`~robust_options.envs.core.MultiTaskEnv.completing_moves`, where it names them), so
+    every subtask's completion is checked even when the rollout completes none.
+    """
     multitask = get_multitask_env(env)
     k = multitask.num_subtasks
     inner_space = cast(spaces.Dict, env.observation_space)["observation"]
     completions = 0
-    for step in _rollout(env, policy, seed, steps):
+    for step in _rollout(env, policy, seed, steps) + _completing_steps(env, seed):
         info, subtask = step.info, int(step.observation["subtask"])
         missing = [key for key in _STEP_KEYS if key not in info]
         assert not missing, f"info misses {missing} (every step carries {list(_STEP_KEYS)})"
@@ -271,7 +316,7 @@ def check_subtask_functions(env: gym.Env, policy: Policy | None = None, seed: in
     if functions is None:
         return
     k = get_multitask_env(env).num_subtasks
-    for i, step in enumerate(_rollout(env, policy, seed, steps)):
+    for i, step in enumerate(_rollout(env, policy, seed, steps) + _completing_steps(env, seed)):
         info, subtask = step.info, int(step.observation["subtask"])
         completed = bool(info["subtask_completed"])
         end = np.asarray(info["completion_observation"] if completed else step.next_observation["observation"])
@@ -349,8 +394,8 @@ def check_multitask_env(env: gym.Env, policy: Policy | None = None, *, seed: int
     completions = check_completion_info(env, policy, seed, steps)
     if completions == 0:
         logger.warn(
-            f"check_multitask_env: no subtask was completed in {steps} steps, so completions went unchecked; "
-            "pass a policy that completes subtasks"
+            f"check_multitask_env: no subtask was completed in {steps} steps and the env names no completing "
+            "moves, so completions went unchecked; pass a policy that completes subtasks"
         )
     check_time_limits(env, policy, seed, steps)
     check_finite(env, policy, seed, min(steps, 300))

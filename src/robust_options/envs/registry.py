@@ -330,6 +330,32 @@ BUILTIN_ENVS: tuple[EnvInfo, ...] = (
         },
         description="F1/10th car with a LiDAR over five track segments (paper, Sections 1 and 5)",
     ),
+    EnvInfo(
+        id="RobustF110Rooms-v0",
+        entry_point="robust_options.envs.f110.rooms:F110RoomsEnv",
+        short_name="f110_rooms",
+        # F1/10th's (the paper's); the authors' test/f110_rooms/eval.py drives until 100 jumps.
+        evaluation_task_length=25,
+        max_episode_steps=500,  # F1/10th's training cap (the authors' 50 steps per subtask are the env's default)
+        # The authors train f110_rooms with TD3 only (test/f110_rooms/cegrl.py, train.py: lr 3e-4,
+        # batch 100, buffer 50,000, (200, 50) networks, action noise 4.0), never with ROSAC or SAC:
+        # these are F1/10th's settings (test/f110_turn/masac.py), the SAC baseline's batch 3 x 128.
+        hyperparameters={
+            "rosac": dict(
+                learning_rate=1e-3, ent_coef=0.06, batch_size=128, learning_starts=10_000, net_arch=[128, 128]
+            ),
+            "sac": dict(
+                learning_rate=1e-3,
+                ent_coef=0.06,
+                batch_size=384,
+                learning_starts=10_000,
+                tau=0.005,
+                gamma=0.99,
+                policy_kwargs=dict(net_arch=[128, 128]),
+            ),
+        },
+        description="F1/10th car through a room, past a random obstacle, into a hall (the authors' f110_rooms)",
+    ),
 )
 
 

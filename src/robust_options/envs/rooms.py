@@ -62,7 +62,7 @@ import numpy as np
 from gymnasium import spaces
 
 from robust_options._validation import real_array
-from robust_options.envs.core import Adversary, MultiTaskEnv
+from robust_options.envs.core import Adversary, MultiTaskEnv, parse_subtask
 from robust_options.envs.rendering import Canvas
 
 __all__ = ["ROOMS_LAYOUT", "ROOM_SUBTASKS", "RoomLayout", "RoomsEnv", "RoomsSubtaskFunctions"]
@@ -462,6 +462,17 @@ class RoomsEnv(MultiTaskEnv[np.ndarray]):
     def _can_start_at(self, x: float, y: float) -> bool:
         """Whether a subtask may start at (x, y): on Rooms, every state a jump reaches is free space."""
         return self.layout.point_is_free(x, y)
+
+    def completing_moves(self, subtask: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per goal of ``subtask``, from half a unit inside its exit, one unit straight out (the layout's data)."""
+        subtask = parse_subtask(subtask, self.subtasks)
+        dx, dy = self.layout.exit_directions[subtask]
+        # Heading a[1] * pi / 2 reaches only the half-plane x >= 0: leave leftwards in reverse.
+        speed = 1.0 if dx >= 0.0 else -1.0
+        heading = math.atan2(speed * dy, speed * dx) / (math.pi / 2.0)
+        action = np.array([speed, heading], dtype=np.float32)
+        goals = np.unique(self.layout.goals[subtask], axis=0)
+        return [(goal - 0.5 * np.array([dx, dy]), action) for goal in goals]
 
     def _transition(self, state: np.ndarray, action: np.ndarray, subtask: int):
         nx, ny, reward, crashed = self.layout.move(

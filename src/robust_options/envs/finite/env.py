@@ -28,7 +28,7 @@ import numpy as np
 from gymnasium import spaces
 
 from robust_options._validation import integer
-from robust_options.envs.core import Adversary, MultiTaskEnv
+from robust_options.envs.core import Adversary, MultiTaskEnv, parse_subtask
 from robust_options.envs.finite.drawing import draw_grid_rooms, draw_states
 from robust_options.envs.finite.grid_rooms import build_grid_rooms
 from robust_options.envs.finite.mdp import FiniteMultiTaskMDP
@@ -123,6 +123,20 @@ class FiniteMultiTaskEnv(MultiTaskEnv[int]):
         if self.mdp.final[subtask, value]:
             raise ValueError(f"initial_state {value} already completes subtask {self.subtasks[subtask]!r}")
         return value
+
+    def completing_moves(self, subtask: int, limit: int = 3) -> list[tuple[int, int]]:
+        """Up to ``limit`` pairs (non-final state, action) whose every successor under ``P`` is in ``F_subtask``."""
+        subtask = parse_subtask(subtask, self.subtasks)
+        final = self.mdp.final[subtask]
+        moves: list[tuple[int, int]] = []
+        for state in np.flatnonzero(~final):
+            for action in range(self.mdp.num_actions):
+                next_states, probabilities = self.mdp.transition_probabilities(int(state), action)
+                if final[next_states[probabilities > 0]].all():
+                    moves.append((int(state), action))
+                    if len(moves) == limit:
+                        return moves
+        return moves
 
     def _transition(self, state: int, action: int, subtask: int) -> tuple[int, float, bool]:
         next_states, probabilities = self.mdp.transition_probabilities(state, action)
