@@ -77,8 +77,19 @@ def test_parse_assignment():
         ),
         (
             ["train", "rooms", "--algo", "sac", "--steps", "10", "--set", "no_such_hyperparameter=1"],
-            "could not build sac",
+            "--set: could not build sac",
         ),
+        # The refusal's field (RunConfigError.field) -> the option that sets it.
+        (
+            ["train", "rooms", "--algo", "sac", "--steps", "10", "--env-set", "max_episode_steps=None"],
+            "--env-set: max_episode_steps=None keeps the registered cap",
+        ),
+        (
+            ["train", "rooms", "--algo", "sac", "--steps", "10", "--set", "learning_rate={'schedule': 'cosine'}"],
+            "--set: learning_rate as a schedule must be",
+        ),
+        (["train", "rooms", "--algo", "sac", "--steps", str(10**13)], "--steps: steps must be a positive integer"),
+        (["train", "grid", "--algo", "sac", "--steps", "10"], "ENV: sac cannot train on RobustGridRooms-v0"),
         (["evaluate", "/nonexistent/run"], "has no run.json"),
         (["plot", "/nonexistent/run", "--out", "x.png"], "neither a run directory"),
         (["frobnicate"], "invalid choice"),

@@ -708,27 +708,27 @@ def test_the_summary_counts_the_code_that_trained_its_runs(tmp_path):
 
 
 def test_the_sweep_lock_refuses_a_second_sweep_and_is_free_once_its_holder_dies(tmp_path):
-    from robust_options.experiments.sweep import _Lock
+    from robust_options.experiments.sweep import _sweep_lock
 
     holder = subprocess.Popen(
         [
             sys.executable,
             "-c",
-            "import sys, time; from pathlib import Path; from robust_options.experiments.sweep import _Lock\n"
-            "with _Lock(Path(sys.argv[1])):\n    print('held', flush=True); time.sleep(60)",
+            "import sys, time; from pathlib import Path; from robust_options.experiments.sweep import _sweep_lock\n"
+            "with _sweep_lock(Path(sys.argv[1])):\n    print('held', flush=True); time.sleep(60)",
             str(tmp_path),
         ],
         stdout=subprocess.PIPE,
         text=True,
-        env={**os.environ, "PYTHONPATH": str(Path(run_layer.__file__).parents[1])},
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")},
     )
     try:
         assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
         with pytest.raises(RuntimeError, match="another sweep is training into this directory"):
-            with _Lock(tmp_path):
+            with _sweep_lock(tmp_path):
                 pass
     finally:
         holder.kill()  # no clean-up runs: the operating system drops the lock
         holder.wait()
-    with _Lock(tmp_path):  # free again, with the dead holder's lock file still there
+    with _sweep_lock(tmp_path):  # free again, with the dead holder's lock file still there
         assert (tmp_path / ".sweep.lock").exists()

@@ -22,7 +22,15 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from robust_options._io import atomic_write, write_json_atomic, write_report
 from robust_options.algos.registry import get_algorithm
-from robust_options.runs import RunConfig, RunConfigError, RunFolderError, latest_checkpoint, run_status, train_run
+from robust_options.runs import (
+    RunConfig,
+    RunConfigError,
+    RunFolder,
+    RunFolderError,
+    latest_checkpoint,
+    run_status,
+    train_run,
+)
 
 TINY = dict(learning_starts=50, batch_size=16, buffer_size=2000, policy_kwargs={"net_arch": [16, 16]})
 CLI = [sys.executable, "-m", "robust_options.cli"]
@@ -377,6 +385,160 @@ def test_a_refused_request_leaves_no_folder_and_no_lock_behind(tmp_path):
     assert sorted(p.name for p in stranger.iterdir()) == ["notes.txt"]
 
 
+# ---------------------------------------------------------------------------------- issue 30: RunFolder, fields
+def checkpoint_files(folder: Path, steps: int, *, model: bool = True, state: bool = True, buffer: bool = False) -> None:
+    """Hand-made checkpoint files (their contents are never read by RunFolder)."""
+    checkpoints = folder / "checkpoints"
+    checkpoints.mkdir(parents=True, exist_ok=True)
+    for wanted, name in ((model, "model_{}_steps.zip"), (state, "model_state_{}_steps.pkl"),
+                         (buffer, "model_replay_buffer_{}_steps.pkl")):  # fmt: skip
+        if wanted:
+            (checkpoints / name.format(steps)).write_bytes(b"x")
+
+
+def test_the_run_folder_reads_statuses_and_checkpoints_of_hand_made_folders(tmp_path):
+    folder = RunFolder(tmp_path / "run")
+    assert folder.status() == "absent" and folder.latest_checkpoint() is None and folder.read_run() is None
+    assert not (tmp_path / "run").exists()  # reading makes nothing, not even the lock file
+    for written, read in (("running", "interrupted"), ("interrupted", "interrupted"), ("finished", "finished"),
+                          ("exploded", "interrupted")):  # fmt: skip
+        shutil.rmtree(tmp_path / "run", ignore_errors=True)
+        fake_run(tmp_path / "run", status=written)
+        assert folder.status() == read == run_status(tmp_path / "run")
+        assert not folder.is_locked() and not (tmp_path / "run" / ".lock").exists()
+    with locked_by_another(tmp_path / "run"):
+        (tmp_path / "run" / "run.json").write_text(json.dumps({"status": "running"}))
+        assert folder.is_locked() and folder.status() == "running"
+    assert folder.status() == "interrupted"  # its process died without saying so
+    # Complete checkpoints (a model and, written last, the state file) count; the latest wins.
+    assert folder.latest_checkpoint() is None  # fake_run's model_100_steps.zip has no state file
+    checkpoint_files(tmp_path / "run", 200, buffer=True)
+    checkpoint_files(tmp_path / "run", 300)
+    checkpoint_files(tmp_path / "run", 400, model=False)
+    checkpoint_files(tmp_path / "run", 500, state=False, buffer=True)
+    steps, files = folder.latest_checkpoint()
+    assert steps == 300 == latest_checkpoint(tmp_path / "run")[0] and set(files) == {"model", "state"}
+    assert set(RunFolder(tmp_path / "run").latest_checkpoint()[1]) == {"model", "state"}
+    folder.drop_checkpoints_after(200)
+    assert folder.latest_checkpoint()[0] == 200 and set(folder.latest_checkpoint()[1]) == {
+        "model", "state", "replay_buffer"
+    }  # fmt: skip
+    (tmp_path / "run" / "run.json").write_text('{"status": "runn')
+    with pytest.raises(RunFolderError, match=r"out: .*run\.json is not readable JSON") as refused:
+        folder.status()
+    assert refused.value.field == "out"
+
+
+def test_the_run_folder_prepares_only_what_the_request_allows_changing_nothing(tmp_path):
+    def refused(folder: RunFolder, match: str, **request) -> RunFolderError:
+        before = snapshot(folder.path)
+        with pytest.raises(RunFolderError, match=match) as caught:
+            folder.prepare(**{"resume": False, "overwrite": False, **request})
+        assert snapshot(folder.path) == before and caught.value.field == "out"
+        assert str(caught.value) == f"out: {caught.value.reason}"
+        return caught.value
+
+    empty = RunFolder(tmp_path / "empty")
+    empty.path.mkdir()
+    (empty.path / ".lock").touch()
+    (empty.path / ".run.json.k1ll3d_x.tmp").write_text("{")  # the tool's own files: still empty
+    assert empty.prepare(resume=False, overwrite=False) == "absent"
+    refused(empty, "holds no run to resume", resume=True)
+    stranger = RunFolder(tmp_path / "mine")
+    stranger.path.mkdir()
+    (stranger.path / "notes.txt").write_text("keep me")
+    for overwrite in (False, True):
+        refused(stranger, r"notes\.txt\) but no run\.json, so it is not a run folder", overwrite=overwrite)
+    interrupted = RunFolder(tmp_path / "interrupted")
+    fake_run(interrupted.path)
+    refused(interrupted, "already holds a interrupted run .*--overwrite to replace it or --resume")
+    assert interrupted.prepare(resume=False, overwrite=True) == "interrupted"
+    refused(interrupted, "no complete checkpoint to resume from", resume=True)
+    checkpoint_files(interrupted.path, 100)
+    assert interrupted.prepare(resume=True, overwrite=False) == "interrupted"
+    finished = RunFolder(tmp_path / "finished")
+    fake_run(finished.path, status="finished")
+    refused(finished, "already holds a finished run .*--overwrite to replace it$")
+    refused(finished, "is finished; nothing to resume", resume=True)
+    assert finished.prepare(resume=False, overwrite=True) == "finished"
+
+
+def test_the_run_folder_lock_is_exclusive_and_a_refusal_leaves_the_folder_as_it_was(tmp_path):
+    folder = RunFolder(tmp_path / "new" / "deeper" / "run")
+    with folder.lock():
+        assert folder.is_locked() and (folder.path / ".lock").is_file()
+        with pytest.raises(RunFolderError, match="another process is training in") as refused:
+            with RunFolder(folder.path).lock():
+                pass
+        assert refused.value.field == "out"
+    assert not folder.is_locked() and sorted(p.name for p in folder.path.iterdir()) == [".lock"]
+    with pytest.raises(RunFolderError, match="refused"):
+        with RunFolder(tmp_path / "other" / "deeper" / "run").lock():
+            raise RunFolderError("refused", field="resume")
+    assert not (tmp_path / "other").exists()  # the folders it made are gone again
+    stranger = RunFolder(tmp_path / "mine")
+    stranger.path.mkdir()
+    (stranger.path / "notes.txt").write_text("keep me")
+    with pytest.raises(RunFolderError), stranger.lock():
+        stranger.prepare(resume=False, overwrite=True)
+    assert sorted(p.name for p in stranger.path.iterdir()) == ["notes.txt"]  # not even a lock file
+    run = RunFolder(tmp_path / "run")
+    fake_run(run.path)
+    with pytest.raises(KeyboardInterrupt), run.lock():
+        raise KeyboardInterrupt
+    assert (run.path / ".lock").is_file() and (run.path / "run.json").is_file()  # a run folder keeps its lock
+    with run.lock():
+        run.clear()
+        assert sorted(p.name for p in run.path.iterdir()) == [".lock"]
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(RunFolderError, match="is not a directory") as refused, RunFolder(tmp_path / "file").lock():
+        pass
+    assert refused.value.field == "out"
+
+
+@pytest.mark.parametrize(
+    ("changes", "request_", "error", "field", "message"),
+    [
+        (dict(steps=0), {}, RunConfigError, "steps", "steps must be a positive integer"),
+        (dict(eval_episodes=-1), {}, RunConfigError, "eval_episodes", "eval_episodes must be a positive integer"),
+        (dict(eval_adversaries=["oracle"]), {}, RunConfigError, "eval_adversaries", "eval_adversaries must list"),
+        (dict(env="moon"), {}, RunConfigError, "env", "env: unknown environment 'moon'"),
+        (dict(algo="ppo2"), {}, RunConfigError, "algo", "algo: unknown algorithm 'ppo2'"),
+        (dict(hyperparameters={"no_such_hyperparameter": 1}), {}, RunConfigError, "hyperparameters",
+         "hyperparameters: could not build sac with hyperparameters"),
+        (dict(hyperparameters={"learning_rate": {"schedule": "cosine"}}), {}, RunConfigError,
+         "hyperparameters.learning_rate", "hyperparameters: learning_rate as a schedule must be"),
+        (dict(env_kwargs={"max_episode_steps": None}), {}, RunConfigError, "env_kwargs.max_episode_steps",
+         "env_kwargs: max_episode_steps=None keeps the registered cap"),
+        (dict(env="grid", hyperparameters={}), {}, RunConfigError, "env", "env: sac cannot train on RobustGridRooms"),
+        (dict(env="grid"), {}, RunConfigError, "env", "env: sac cannot train on RobustGridRooms"),
+        ({}, dict(resume=True, overwrite=True), RunFolderError, "resume", "resume: resume and overwrite exclude"),
+        ({}, dict(resume=True), RunFolderError, "out", "out: .* holds no run to resume"),
+    ],
+)  # fmt: skip
+def test_a_refusal_names_its_field(tmp_path, changes, request_, error, field, message):
+    with pytest.raises(error, match=message) as refused:
+        train_run(config(tmp_path / "run", **changes), **request_, log=None)
+    assert refused.value.field == field and refused.value.reason in str(refused.value)
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_refusal_keeps_its_field_through_pickling(tmp_path):
+    """Errors cross processes pickled (Ray's backend): the field, the reason and the differences come along."""
+    import pickle
+
+    with pytest.raises(KeyboardInterrupt):
+        train_run(config(tmp_path / "b", steps=120), callbacks=[InterruptAt(110)], log=None)
+    with pytest.raises(RunFolderError) as refused:
+        train_run(config(tmp_path / "b", steps=120, seed=4), resume=True, log=None)
+    copied = pickle.loads(pickle.dumps(refused.value))
+    assert (copied.field, copied.reason, str(copied)) == ("resume", refused.value.reason, str(refused.value))
+    assert copied.differences == [("seed", 3, 4)]
+    with pytest.raises(RunFolderError, match="steps: 90 is below the 100 steps") as refused:
+        train_run(config(tmp_path / "b", steps=90), resume=True, log=None)
+    assert refused.value.field == "steps"
+
+
 # ---------------------------------------------------------------------------------- issue 33: what --resume trusts
 class RunsACommand:
     """Unpickled by plain ``pickle``, this touches a file: a crafted checkpoint's payload."""
@@ -580,11 +742,12 @@ def test_training_logs_and_the_learning_starts_warning(tmp_path):
 
 
 def test_tensorboard_forced_without_tensorboard_is_refused(tmp_path, monkeypatch):
-    import robust_options.runs as runs
+    from robust_options._runs import build as _build
 
-    monkeypatch.setattr(runs, "_tensorboard_available", lambda: False)
-    with pytest.raises(runs.RunConfigError, match="tensorboard: tensorboard is not installed"):
+    monkeypatch.setattr(_build, "_tensorboard_available", lambda: False)
+    with pytest.raises(RunConfigError, match="tensorboard: tensorboard is not installed") as refused:
         train_run(config(tmp_path / "r", steps=60, eval_freq=0, checkpoint_freq=0, tensorboard=True), log=None)
+    assert refused.value.field == "tensorboard"
     run = train_run(config(tmp_path / "s", steps=60, eval_freq=0, checkpoint_freq=0), log=None)
     assert run["logs"] == ["csv"]
 
@@ -648,7 +811,7 @@ class CtrlCAfter(BaseCallback):
 
 
 def test_a_ctrl_c_after_training_ended_lets_the_run_finish(tmp_path, monkeypatch):
-    import robust_options.runs as runs_module
+    from robust_options._runs import execute as runs_module  # the execute step saves the final model
 
     real_save = runs_module.save_model_atomic
 

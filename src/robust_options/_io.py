@@ -1,32 +1,43 @@
-"""Atomic file writes: a kill at any moment leaves the previous version of a file, or the new one, readable.
+"""Atomic file writes and lock files: what the package's folders (runs, sweeps) are written with.
 
 Every file the package writes (run folders, checkpoints, evaluation results, CSV logs) goes through
 :func:`atomic_write`: the content is written to a temporary file in the same folder, flushed to
 disk, and renamed over the target with :func:`os.replace` (atomic on POSIX and Windows when both
-paths are on one filesystem, which the same folder guarantees).
+paths are on one filesystem, which the same folder guarantees). A kill at any moment leaves the
+previous version of a file, or the new one, readable.
+
+A folder one process at a time may write into (a run folder, a sweep's folder) is claimed with
+:func:`exclusive_lock` on a lock file in it (``filelock``: an ``flock`` on POSIX), which the
+operating system drops when the process ends, however it ends: no stale lock is ever left to clear.
 """
 
 from __future__ import annotations
 
 import contextlib
+import csv
 import json
 import math
 import os
 import re
 import tempfile
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
+import filelock
 import numpy as np
 
 __all__ = [
+    "LockHeldError",
     "atomic_path",
     "atomic_write",
+    "exclusive_lock",
     "is_temporary",
     "json_data",
+    "lock_is_held",
     "remove_temporaries",
     "save_model_atomic",
+    "write_csv_atomic",
     "write_json_atomic",
 ]
 
@@ -119,6 +130,12 @@ def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
         handle.write(json.dumps(data, indent=2) + "\n")
 
 
+def write_csv_atomic(path: str | os.PathLike[str], rows: Iterable[Sequence[Any]]) -> None:
+    """Write ``rows`` (the header first) as CSV to ``path``, atomically (:mod:`csv`'s dialect, ``None`` as ``""``)."""
+    with atomic_write(path, newline="") as handle:
+        csv.writer(handle).writerows(rows)
+
+
 def write_report(stem: str | os.PathLike[str], data: Any, markdown: str) -> tuple[Path, Path]:
     """Write ``data`` to ``STEM.json`` and ``markdown`` to ``STEM.md``, each atomically; return both paths.
 
@@ -157,3 +174,43 @@ def remove_temporaries(folder: str | os.PathLike[str]) -> list[Path]:
     for path in removed:
         path.unlink(missing_ok=True)
     return removed
+
+
+# ---------------------------------------------------------------------------------- lock files
+class LockHeldError(RuntimeError):
+    """Another process holds the lock file (:func:`exclusive_lock`); ``path``: the lock file."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        super().__init__(f"{path}: another process holds this lock")
+        self.path = Path(path)
+
+
+@contextlib.contextmanager
+def exclusive_lock(path: str | os.PathLike[str]) -> Iterator[None]:
+    """Hold the lock file ``path`` for the block, or raise :class:`LockHeldError` at once if another process does.
+
+    ``filelock`` (an ``flock`` on POSIX): the operating system drops the lock when its process
+    ends, however it ends, so a lock file left behind is free to take. The file is created if
+    missing and stays after the block (another process may be about to take it).
+    """
+    lock = filelock.FileLock(path, timeout=0)
+    try:
+        lock.acquire()
+    except filelock.Timeout:
+        raise LockHeldError(path) from None
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+def lock_is_held(path: str | os.PathLike[str]) -> bool:
+    """Whether a process holds the lock file ``path`` (:func:`exclusive_lock`); a missing file is no lock, and
+    is not created."""
+    if not Path(path).exists():
+        return False
+    try:
+        with exclusive_lock(path):
+            return False
+    except LockHeldError:
+        return True

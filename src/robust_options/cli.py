@@ -89,7 +89,7 @@ def resolve_env_id(name: str) -> str:
     try:
         return resolve(name)
     except RunConfigError as error:
-        raise UsageError(f"ENV: {str(error).removeprefix('env: ')}") from None
+        raise UsageError(f"ENV: {error.reason}") from None
 
 
 def _algorithms() -> dict[str, Any]:
@@ -407,13 +407,16 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
     write_json_atomic(path, data)
 
 
-# RunConfig field names in train_run's messages -> the options a CLI user typed.
+# The settings train_run's refusals name (their ``field``, dotted keys by their first part) -> the
+# options a CLI user typed.
 _FIELD_OPTIONS = {
     "out": "--out",
     "env": "ENV",
     "steps": "--steps",
     "tensorboard": "--tensorboard",
     "resume": "--resume",
+    "hyperparameters": "--set",
+    "env_kwargs": "--env-set",
 }
 
 
@@ -507,18 +510,16 @@ def _train(args: argparse.Namespace) -> int:
     except RunFolderError as error:
         if error.differences:
             raise UsageError(f"--resume: the run in {config.run_dir} was set differently: {_named(error)}") from None
-        message = str(error)
-        field, sep, rest = message.partition(": ")
-        if sep and field in _FIELD_OPTIONS:
-            message = f"{_FIELD_OPTIONS[field]}: {rest}"
-        raise UsageError(message) from None
+        raise UsageError(_as_option(error)) from None
     except RunConfigError as error:
-        message = str(error)
-        field, sep, rest = message.partition(": ")
-        if sep and field in _FIELD_OPTIONS:
-            message = f"{_FIELD_OPTIONS[field]}: {rest}"
-        raise UsageError(message) from None
+        raise UsageError(_as_option(error)) from None
     return 0
+
+
+def _as_option(error: RunConfigError | RunFolderError) -> str:
+    """A refusal of train_run's, by the option that sets its field (``--out: ...``); as it is where none does."""
+    option = None if error.field is None else _FIELD_OPTIONS.get(error.field.split(".")[0])
+    return str(error) if option is None else f"{option}: {error.reason}"
 
 
 def _named(error: Any) -> str:

@@ -39,7 +39,7 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3.common.callbacks import BaseCallback
 
-from robust_options._io import atomic_write, save_model_atomic, write_json_atomic
+from robust_options._io import save_model_atomic, write_csv_atomic, write_json_atomic
 from robust_options._validation import positive_int
 from robust_options.envs.core import Adversary
 from robust_options.eval.adversaries import ExhaustiveAdversary, MCTSAdversary
@@ -275,10 +275,7 @@ class RobustEvalCallback(BaseCallback):
                 f"{self.csv_path}: the CSV's columns {self._header} differ from this evaluation's {list(row)}"
             )
         # The whole file is rewritten and renamed into place: a kill leaves the previous rows intact.
-        with atomic_write(self.csv_path, newline="") as handle:
-            writer = csv.writer(handle)
-            writer.writerows(existing or [self._header])
-            writer.writerow([row[key] for key in self._header])
+        write_csv_atomic(self.csv_path, [*(existing or [self._header]), [row[key] for key in self._header]])
 
     def _candidate(self, row: dict[str, Any], index: int) -> dict[str, Any]:
         """The best-model record ``row`` (the ``index``-th evaluation) would have."""
@@ -333,10 +330,10 @@ class RobustEvalCallback(BaseCallback):
         kept = [_typed(record) for record in records if int(float(record["timesteps"])) <= timesteps]
         if len(kept) != len(records):
             if kept:
-                with atomic_write(self.csv_path, newline="") as handle:
-                    writer = csv.DictWriter(handle, fieldnames=header or list(kept[0]))
-                    writer.writeheader()
-                    writer.writerows(records[: len(kept)])
+                fields = header or list(kept[0])
+                write_csv_atomic(
+                    self.csv_path, [fields, *([record[key] for key in fields] for record in records[: len(kept)])]
+                )
             else:
                 self.csv_path.unlink()
         self.rows = kept

@@ -23,20 +23,19 @@ lock file (``DIR/.sweep.lock``) keeps two sweeps from training into one ``DIR`` 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import filelock
-
-from robust_options._io import json_data, write_json_atomic
+from robust_options._io import LockHeldError, exclusive_lock, json_data, write_json_atomic
 from robust_options._validation import MAX_SEEDS, MAX_STEPS, positive, positive_int
 from robust_options.experiments.spec import SETTINGS, ExperimentSpec, MethodSpec
 
@@ -52,6 +51,7 @@ __all__ = [
 
 BACKENDS = ("process", "ray")
 MANIFEST = "sweep.json"
+SWEEP_LOCK = ".sweep.lock"
 
 
 @dataclass(frozen=True)
@@ -295,24 +295,18 @@ def execute_run(config: dict[str, Any]) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------------- sweeps
-class _Lock:
-    """``DIR/.sweep.lock`` held (``filelock``) while a sweep trains into ``DIR``; the operating system drops
-    it when the sweep's process ends, however it ends, so no stale lock is left to clear."""
-
-    def __init__(self, out: Path) -> None:
-        self.path = out / ".sweep.lock"
-        self._lock = filelock.FileLock(self.path, timeout=0)
-
-    def __enter__(self) -> _Lock:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+@contextlib.contextmanager
+def _sweep_lock(out: Path) -> Iterator[None]:
+    """Hold ``DIR/.sweep.lock`` while a sweep trains into ``DIR`` (:func:`robust_options._io.exclusive_lock`, as a
+    run folder's lock): the operating system drops it when the sweep's process ends, however it ends, so no
+    stale lock is left to clear. ``RuntimeError`` if another sweep holds it."""
+    out.mkdir(parents=True, exist_ok=True)
+    with contextlib.ExitStack() as held:
         try:
-            self._lock.acquire()
-        except filelock.Timeout:
-            raise RuntimeError(f"{self.path.parent}: another sweep is training into this directory") from None
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self._lock.release()
+            held.enter_context(exclusive_lock(out / SWEEP_LOCK))
+        except LockHeldError:
+            raise RuntimeError(f"{out}: another sweep is training into this directory") from None
+        yield
 
 
 def read_manifest(path: Path) -> dict[str, Any]:
@@ -409,7 +403,7 @@ def run_sweep(
         say(f"{len(runs) - len(pending)} of {len(runs)} runs already finished; {len(pending)} to train")
     if not pending:
         return result
-    with _Lock(out):
+    with _sweep_lock(out):
         if backend == "process":
             _run_processes(pending, out, workers or os.cpu_count() or 1, result, say)
         else:
