@@ -20,7 +20,7 @@ The paper's budget is ``--iterations 50 --steps-per-iteration 10000 --seeds 0 1 
 for 500k steps); on two cores that is about 11 hours, so the defaults are a reduced budget
 (15 x 5000 steps, seeds 0-2: about 75 min on 2 cores, enough for AROSAC's options to form).
 
-    python benchmarks/bench_arosac.py all                      # reduced budget, results/arosac.{json,md}
+    python benchmarks/bench_arosac.py all                      # reduced budget, results/arosac/arosac.{json,md}
     python benchmarks/bench_arosac.py quality --iterations 50 --steps-per-iteration 10000 --rosac-steps 500000
     python benchmarks/bench_arosac.py all --quick              # a smoke run
 """
@@ -32,6 +32,7 @@ import json
 import os
 import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -46,7 +47,7 @@ from robust_options.algos import AROSAC, DAGGER, NAIVE, ROSAC
 from robust_options.algos.parallel import assign_subtasks
 from robust_options.eval import evaluate
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path(__file__).resolve().parent / "results" / "arosac"
 ENV_ID = "RobustRooms-v0"
 METHODS = {"arosac": AROSAC, "dagger": DAGGER, "naive": NAIVE}
 
@@ -235,6 +236,8 @@ def markdown(results: dict[str, Any]) -> str:
         lines += [
             "## Parallel subtask training: wall time of one iteration",
             "",
+            f"Command: `{s.get('command', 'not recorded')}`.",
+            "",
             f"{s['steps_per_iteration']} SAC steps per subtask (3 subtasks) + {s['n_rollouts']} rollouts per "
             f"iteration, the paper's SAC settings (hidden 64, batch 100), local processes; medians of "
             f"{s['repeats']} interleaved rounds after a warm-up iteration; load average {s['load_before']:.2f} "
@@ -264,6 +267,8 @@ def markdown(results: dict[str, Any]) -> str:
         q = results["quality"]
         lines += [
             "## Robustness: AROSAC, DAGGER, NAIVE" + (" and ROSAC" if "rosac" in q["summary"] else ""),
+            "",
+            f"Command: `{q.get('command', 'not recorded')}`.",
             "",
             f"{q['iterations']} iterations x {q['steps_per_iteration']} SAC steps per subtask"
             + (f"; ROSAC {q['rosac_steps']} env steps" if "rosac" in q["summary"] else "")
@@ -355,8 +360,10 @@ def main() -> None:
     for path in args.merge:  # e.g. a speedup measured by another invocation, beside a long quality run
         merged = json.loads(path.read_text())
         results.update({key: merged[key] for key in ("speedup", "quality") if key in merged})
+    command = "python benchmarks/bench_arosac.py " + " ".join(sys.argv[1:])
     if args.part in ("speedup", "all"):
         results["speedup"] = speedup(args.speedup_steps, args.speedup_repeats, args.workers, n_rollouts=100)
+        results["speedup"]["command"] = command
     if args.part in ("quality", "all"):
         results["quality"] = quality(
             methods,
@@ -366,10 +373,11 @@ def main() -> None:
             args.rosac_steps,
             args.eval_episodes,
             previous=results.get("quality"),
-            checkpoint=lambda partial: write({**results, "quality": partial}),
+            checkpoint=lambda partial: write({**results, "quality": {**partial, "command": command}}),
             n_workers=args.n_workers,
             resume=args.resume,
         )
+        results["quality"]["command"] = command
     print(write(results))
 
 

@@ -16,8 +16,8 @@ Two parts (``all`` runs both):
 The issue's budget is ``rooms --steps 300000 --seeds 0 1 2`` (MADDPG about 20 min and PAIRED about
 13 min per seed on one free core); the default here is a reduced one for a shared 2-core machine.
 
-    python benchmarks/bench_baselines.py fixed                          # results/paired_fixed.{json,md}
-    python benchmarks/bench_baselines.py rooms --steps 300000 --seeds 0 1 2   # results/baselines.{json,md}
+    python benchmarks/bench_baselines.py fixed                          # results/baselines/paired_fixed.{json,md}
+    python benchmarks/bench_baselines.py rooms --steps 300000 --seeds 0 1 2   # results/baselines/baselines.{json,md}
     python benchmarks/bench_baselines.py all --quick                    # a smoke run
 """
 
@@ -35,7 +35,7 @@ from typing import Any
 
 from robust_options._io import write_report
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path(__file__).resolve().parent / "results" / "baselines"
 ENV_ID = "RobustRooms-v0"
 
 
@@ -142,7 +142,7 @@ def run_fixed(args: argparse.Namespace, argv: list[str]) -> None:
             f"| {run['subtask']} | {run['seed']} | {one['success_rate']:.2f} | {five['success_rate']:.2f} | "
             f"{five['mean_subtasks_completed']:.2f} | {'yes' if one['success_rate'] >= 0.9 else 'no'} |"
         )
-    _write(args.out_dir / (args.name or "paired_fixed"), result, lines)
+    _write(args.out_dir / (args.name or _default_name("paired_fixed", args)), result, lines)
     print("\n".join(lines))
 
 
@@ -211,7 +211,7 @@ def run_rooms(args: argparse.Namespace, argv: list[str]) -> None:
             for a, s in jobs
         ]
         runs = [f.result() | {"command": _command(argv), "machine": _machine()} for f in futures]
-    out = args.out_dir / (args.name or "baselines")
+    out = args.out_dir / (args.name or _default_name("baselines", args))
     if args.merge:
         runs = _merge_runs(out.parent / f"{out.name}.json", runs)
     write_rooms_report(out, runs)
@@ -243,6 +243,10 @@ def write_rooms_report(out: Path, runs: list[dict[str, Any]]) -> None:
         lines.append(f"- `{command[0]}` ({command[1]})")
     _write(out, dict(runs=runs), lines)
     print("\n".join(lines))
+
+
+def _default_name(name: str, args: argparse.Namespace) -> str:
+    return f"{name}_quick" if args.quick else name  # a smoke run keeps the full run's results
 
 
 def _command(argv: list[str]) -> str:

@@ -26,6 +26,7 @@ import math
 import os
 import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -37,7 +38,7 @@ import robust_options
 from robust_options._io import write_report
 from robust_options.eval import evaluate
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path(__file__).resolve().parent / "results" / "eval"
 ENV_ID = "RobustRooms-v0"
 
 
@@ -167,8 +168,10 @@ def main() -> None:
         ),
         run_case(policy, "random", args.repeats, length=5, n_episodes=100, batch_size=args.batch_size),
     ]
+    command = "python benchmarks/bench_eval.py " + " ".join(sys.argv[1:])
     report = {
         "benchmark": "bench_eval",
+        "command": command,
         "policy": description,
         "quick": args.quick,
         "repeats": args.repeats,
@@ -189,6 +192,7 @@ def main() -> None:
     lines = [
         "# Evaluation cost on RobustRooms-v0",
         "",
+        f"Command: `{command}`.",
         f"Policy: {description}.",
         f"Medians of {args.repeats} repeat(s); {os.cpu_count()} CPUs; load average before "
         f"{load_before[0]:.2f}, after {report['machine']['load_average_after'][0]:.2f}"

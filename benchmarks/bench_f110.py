@@ -10,8 +10,8 @@ one scan per candidate next segment); the per-step timings show that cost separa
 
 Usage::
 
-    python benchmarks/bench_f110.py            # full run, writes benchmarks/results/f110.{json,md}
-    python benchmarks/bench_f110.py --quick    # smoke run, writes benchmarks/results/f110_quick.{json,md}
+    python benchmarks/bench_f110.py            # full run, writes benchmarks/results/f110/f110.{json,md}
+    python benchmarks/bench_f110.py --quick    # smoke run, writes benchmarks/results/f110/f110_quick.{json,md}
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import math
 import os
 import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -157,7 +158,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--core", type=int, default=None, help="CPU core to pin to (default: the lowest allowed)")
     parser.add_argument("--no-pin", action="store_true", help="do not pin the process to one CPU core")
-    parser.add_argument("--output-dir", type=Path, default=Path(__file__).resolve().parent / "results")
+    parser.add_argument("--output-dir", type=Path, default=Path(__file__).resolve().parent / "results" / "f110")
     args = parser.parse_args(argv)
     if args.quick:
         args.steps, args.repeats = 5_000, 2
@@ -195,6 +196,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     results = {
         "benchmark": "RobustF110-v0 env steps per second",
+        "command": "python benchmarks/bench_f110.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "robust_options_version": robust_options.__version__,
         "machine": {
             "python": platform.python_version(),
@@ -225,6 +227,8 @@ def _report(results: dict, output_dir: Path, stem: str) -> None:
     settings = results["settings"]
     lines = [
         "# RobustF110-v0 throughput",
+        "",
+        f"Command: `{results['command']}`.",
         "",
         f"Single env, {settings['num_beams']} beams, uniformly random steering, {settings['steps']:,} steps per run, "
         f"median of {settings['repeats']} runs (resets included), one CPU core "

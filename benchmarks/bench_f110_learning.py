@@ -9,7 +9,7 @@ A run stops at ``--steps`` (1M, the paper's budget) or once its success against 
 interrupted run from its latest checkpoint (model, replay buffer, RNG states; exact on CPU) and
 skips finished ones, so an interrupted session loses at most ``--eval-every`` steps.
 
-Then it writes ``benchmarks/results/f110_rosac.{json,md}`` (per seed: each evaluation with its
+Then it writes ``benchmarks/results/f110_learning/f110_rosac.{json,md}`` (per seed: each evaluation with its
 wall-clock time, the steps and time to the target) and ``f110_rosac.png`` (the paper's three
 panels, mean +- std over seeds).
 
@@ -219,7 +219,9 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: every core)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="ROSAC hyperparameters")
     parser.add_argument("--runs", default="runs/f110_rosac", help="folder of the run folders")
-    parser.add_argument("--results", default=str(ROOT / "results"), help="where f110_rosac.{json,md,png} go")
+    parser.add_argument(
+        "--results", default=str(ROOT / "results" / "f110_learning"), help="where f110_rosac.{json,md,png} go"
+    )
     parser.add_argument("--report-only", action="store_true", help="only rewrite the results from the run folders")
     args = parser.parse_args()
     if not args.report_only:

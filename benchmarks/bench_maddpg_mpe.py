@@ -10,9 +10,9 @@ evaluation episodes (sampled actions, as MADDPG acts; seeded resets), and the sa
 random policy on the same reset seeds; also the mean training return over the first and last
 ``--window`` episodes (the learning curve's ends).
 
-    python benchmarks/bench_maddpg_mpe.py                     # 3 seeds x 60k steps: results/maddpg_mpe.{json,md}
-    python benchmarks/bench_maddpg_mpe.py --steps 1500000     # the original MADDPG's budget (60,000 episodes)
-    python benchmarks/bench_maddpg_mpe.py --quick             # a smoke run
+    python benchmarks/bench_maddpg_mpe.py                  # 3 seeds x 60k steps: results/maddpg_mpe/maddpg_mpe.*
+    python benchmarks/bench_maddpg_mpe.py --steps 1500000  # the original MADDPG's budget (60,000 episodes)
+    python benchmarks/bench_maddpg_mpe.py --quick          # a smoke run: results/maddpg_mpe/maddpg_mpe_quick.*
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import numpy as np
 
 from robust_options._io import write_report
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path(__file__).resolve().parent / "results" / "maddpg_mpe"
 ENVS = {
     "simple_spread_v4": dict(module="simple_spread_v4", kwargs=dict(continuous_actions=True)),
     "simple_adversary_v3": dict(module="simple_adversary_v3", kwargs=dict()),
@@ -109,6 +109,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.quick:
         args.steps, args.seeds, args.episodes, args.window, args.learning_starts = 3000, [0], 10, 10, 500
+        if args.out == RESULTS / "maddpg_mpe":
+            args.out = RESULTS / "maddpg_mpe_quick"  # keep the full run's results
     jobs = [(name, seed) for name in args.envs for seed in args.seeds]
     started = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.workers) as pool:

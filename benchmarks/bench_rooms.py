@@ -14,6 +14,7 @@ import argparse
 import json
 import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -23,7 +24,7 @@ import numpy as np
 import robust_options
 from robust_options.envs.rooms import RoomsEnv
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path(__file__).resolve().parent / "results" / "rooms"
 
 
 class NaiveRooms:
@@ -105,6 +106,7 @@ def main() -> None:
     target = 30_000
     summary = {
         "benchmark": "RobustRooms-v0 env steps per second (single env, random actions, one core)",
+        "command": "python benchmarks/bench_rooms.py " + " ".join(sys.argv[1:]),
         "steps_per_repeat": args.steps,
         "repeats": args.repeats,
         "median_steps_per_second": {k: round(result[k]) for k in ("raw", "gym.make", "naive baseline")},
@@ -115,10 +117,13 @@ def main() -> None:
         "python": platform.python_version(),
         "robust_options": robust_options.__version__,
     }
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "rooms.json").write_text(json.dumps(summary, indent=2) + "\n")
+    stem = "rooms_quick" if args.quick else "rooms"  # a smoke run keeps the full run's results
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / f"{stem}.json").write_text(json.dumps(summary, indent=2) + "\n")
     lines = [
         "# RobustRooms-v0 step throughput",
+        "",
+        f"Command: `{summary['command']}`.",
         "",
         f"{args.repeats} repeats x {args.steps:,} random-action steps, median steps/s (one core).",
         "",
@@ -129,7 +134,7 @@ def main() -> None:
         f"gym.make vs naive baseline: {summary['ratio_gym_make_vs_naive']}x; "
         f"target {target:,} steps/s through gym.make: {'met' if summary['target_met'] else 'NOT met'}.",
     ]
-    (RESULTS / "rooms.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

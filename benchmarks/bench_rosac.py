@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -31,7 +32,7 @@ from robust_options.algos import ROSAC
 from robust_options.algos.rosac import PAPER_HYPERPARAMETERS
 from robust_options.eval import evaluate
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path(__file__).resolve().parent / "results" / "rosac"
 RUNS = Path(__file__).resolve().parent.parent / "runs" / "bench_rosac"
 # The paper's Rooms settings, given to both methods alike (SB3's SAC would otherwise use its own).
 ROOMS = PAPER_HYPERPARAMETERS["RobustRooms-v0"]
@@ -149,8 +150,10 @@ def robustness(steps: int, seeds: list[int], episodes: int) -> dict:
 
 
 def write(name: str, result: dict, lines: list[str]) -> None:
-    RESULTS.mkdir(exist_ok=True)
+    RESULTS.mkdir(parents=True, exist_ok=True)
     result["robust_options"] = robust_options.__version__
+    result["command"] = "python benchmarks/bench_rosac.py " + " ".join(sys.argv[1:])
+    lines = [*lines[:2], f"Command: `{result['command']}`.", "", *lines[2:]]
     (RESULTS / f"{name}.json").write_text(json.dumps(result, indent=2) + "\n")
     (RESULTS / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -39,7 +39,7 @@ from robust_options.algos.arosac import AROSAC_HYPERPARAMETERS
 from robust_options.algos.subtask_training import SubtaskSAC
 from robust_options.envs.wrappers import SubtaskMDP
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path(__file__).resolve().parent / "results" / "subtask_sac"
 ENVS = {"f110": "RobustF110-v0", "rooms": "RobustRooms-v0"}
 
 
@@ -125,7 +125,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100, help="env steps per repeat (F1/10th; Rooms x5)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--warmup", type=int, default=400, help="env steps before the timing (learning_starts)")
-    parser.add_argument("--name", default="subtask_sac", help="stem of the results files (results/NAME.{json,md})")
+    parser.add_argument("--name", default="subtask_sac", help="stem of the results files (results/subtask_sac/NAME.*)")
     parser.add_argument("--bf16", action="store_true", help='also time SubtaskSAC(precision="bf16")')
     args = parser.parse_args()
     th.set_num_threads(1)

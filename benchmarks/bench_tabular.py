@@ -44,7 +44,7 @@ from robust_options.algos import tabular
 from robust_options.algos.tabular import async_value_iteration, value_iteration
 from robust_options.envs.finite import random_finite_mdp
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path(__file__).resolve().parent / "results" / "tabular"
 
 
 def _spin(count: int) -> float:
@@ -214,6 +214,8 @@ def write(results: dict, name: str) -> None:
     lines = [
         "# Tabular solvers",
         "",
+        f"Command: `{results['command']}`.",
+        "",
         f"Instance: S = {inst['states']:,}, A = {inst['actions']}, K = {inst['subtasks']}, "
         f"{inst['successors_per_action']} successors per state-action, {inst['final_per_subtask']} final states "
         f"per subtask, gamma = {inst['gamma']}; tolerance {results['tol']:g} on the Bellman residual; medians of "
@@ -269,6 +271,7 @@ def main() -> None:
     if args.quick:
         args.states, args.repeats = 2_000, 1
     results = measure(args)
+    results["command"] = "python benchmarks/bench_tabular.py " + " ".join(sys.argv[1:])
     if not args.quick:
         write(results, "tabular")
         print(f"wrote {RESULTS / 'tabular.json'} and {RESULTS / 'tabular.md'}")

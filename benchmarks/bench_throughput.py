@@ -34,7 +34,7 @@ Every configuration has the cuts of Python calls per update of 2026-12-22 (``Sta
 layers itself, ``clear_gradients``, the policy's ``device``, one host copy of the statistics), and
 the later ones (the policy's short ``predict`` path, the mode switch that repeats nothing,
 ``adam_step``, the one-output last layer; ``docs/rosac.md``, "Acting and the optimiser step"):
-they change no number, and ``bench_ab.py`` measures them against the code before.
+they change no number, and ``investigations/bench_ab.py`` measures them against the code before.
 
 Also: the replay-buffer gather of a batch (numpy fancy indexing vs ``torch.index_select``) on
 F1/10th rows, and bytes per buffer row beside SB3's ``DictReplayBuffer``.
@@ -71,7 +71,7 @@ from robust_options.algos.buffers import MultiTaskReplayBuffer
 from robust_options.algos.policies import MultiTaskCritic, MultiTaskPolicy
 from robust_options.algos.rosac import PAPER_HYPERPARAMETERS
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path(__file__).resolve().parent / "results" / "throughput"
 ENVS = {"f110": "RobustF110-v0", "rooms": "RobustRooms-v0"}
 
 
@@ -268,7 +268,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="smoke run")
     parser.add_argument("--compile", action="store_true", help="also time ROSAC split (fp32) under torch.compile")
     parser.add_argument(
-        "--name", default="throughput", help="stem of the results files (e.g. one per machine: results/NAME.{json,md})"
+        "--name", default="throughput", help="stem of the results files in results/throughput/ (one per machine, say)"
     )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
@@ -292,7 +292,7 @@ def main() -> None:
         result["envs"][name]["command"] = result["command"]
     result["gather_ms_f110_batch_640"] = gather(repeats=20 if args.quick else 200)
     result["robust_options"] = robust_options.__version__
-    RESULTS.mkdir(exist_ok=True)
+    RESULTS.mkdir(parents=True, exist_ok=True)
     stem = f"{args.name}_quick" if args.quick else args.name
     previous = RESULTS / f"{stem}.json"
     if previous.exists():  # keep the envs this call did not measure (each with its own command)

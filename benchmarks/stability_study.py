@@ -15,8 +15,8 @@ For every run of a ``robust-options reproduce`` sweep directory (``DIR/sweep.jso
 
     python benchmarks/stability_study.py /work/sweeps/rooms-stability --name stability_rooms
 
-writes ``results/NAME.{json,md}`` (with the machine it ran on) and prints the Markdown. With
-``--diagnostics DIR`` it also writes, per run, ``DIR/<method>_seed<k>.csv``: the training
+writes ``results/stability_study/NAME.{json,md}`` (with the machine it ran on) and prints the Markdown.
+With ``--diagnostics DIR`` it also writes, per run, ``DIR/<method>_seed<k>.csv``: the training
 diagnostics of its SB3 logs (docs/rosac.md, "Logged keys") every ``--every`` env steps, the
 evidence behind docs/rosac.md's "Stability" in a form small enough to commit.
 """
@@ -41,7 +41,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from _machine import machine  # noqa: E402
 
-RESULTS = HERE / "results"
+RESULTS = HERE / "results" / "stability_study"
 
 
 def update_counts(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -189,7 +189,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("sweep", type=Path, help="a reproduce sweep directory")
     parser.add_argument("--episodes", type=int, default=20, help="exhaustive episodes per task (20)")
-    parser.add_argument("--name", default="stability_rooms", help="results/NAME.{json,md}")
+    parser.add_argument("--name", default="stability_rooms", help="results/stability_study/NAME.{json,md}")
     parser.add_argument("--diagnostics", type=Path, default=None, help="write each run's diagnostics here")
     parser.add_argument("--every", type=int, default=2000, help="env steps between diagnostics rows (2000)")
     args = parser.parse_args()

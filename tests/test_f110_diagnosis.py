@@ -1,4 +1,4 @@
-"""The F1/10th diagnosis script (benchmarks/diagnose_f110.py) counts and locates what really happened."""
+"""The F1/10th diagnosis script (benchmarks/investigations/diagnose_f110.py) counts and locates what really happened."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from robust_options.envs.f110.dynamics import CRASH_DISTANCE, wall_distance
 from robust_options.envs.f110.lidar import beam_angles
 from robust_options.envs.f110.segments import F110_SUBTASKS, SEGMENTS
 
-_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "diagnose_f110.py"
+_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "investigations" / "diagnose_f110.py"
 _SPEC = importlib.util.spec_from_file_location("diagnose_f110", _PATH)
 assert _SPEC is not None and _SPEC.loader is not None
 diagnose = importlib.util.module_from_spec(_SPEC)

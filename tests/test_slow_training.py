@@ -3,7 +3,7 @@
 Deselected by default (pyproject's ``addopts``). The settings are those of
 ``benchmarks/bench_rosac.py --robustness`` (the paper's Rooms settings, Section 5), whose 300k-step
 runs reached a worst-task success of 0.95-1.0 over all 243 tasks of 5 subtasks, where plain SAC
-reached 0 (``benchmarks/results/rosac_robustness.md``). 60k steps suffice for seed 0: this test
+reached 0 (``benchmarks/results/rosac/rosac_robustness.md``). 60k steps suffice for seed 0: this test
 passed with a worst-task success of 1.0 in 540 s on two shared CPU cores.
 """
 

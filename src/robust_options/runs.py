@@ -31,8 +31,8 @@ one, on CPU (``tests/test_runs.py`` checks equality). For AROSAC, DAGGER and NAI
 saved after a whole iteration (``model.at_resumable_point``), with every subtask SAC's replay
 buffer, optimiser states and step counters, and resumes exactly too; so do MADDPG and PAIRED. A
 model that does not say it saves all its training state (``saves_all_training_state``: an
-AROSAC-family model saved before 2026-12-21, another package's algorithm) resumes with a warning
-and ``"exact": false`` in ``resumed``.
+AROSAC-family model saved before its SACs' step counters were kept, another package's algorithm)
+resumes with a warning and ``"exact": false`` in ``resumed``.
 
 **Ctrl-C** (SIGINT, when ``train_run`` runs in the main thread): the first one finishes the current
 step, saves a checkpoint there (if checkpoints are on), ``model.zip``, sets ``status`` to

@@ -185,9 +185,9 @@ class EnvFactory:
 def _default_workers(num_subtasks: int) -> int:
     """Local processes by default: one per subtask, unless there is a single CPU.
 
-    Not ``min(K, CPUs)``: with K = 3 equal subtask trainings on 2 cores, 2 workers leave one core
-    idle while the second worker trains its second subtask (1.5x at best), whereas 3 processes
-    share both cores the whole time (measured 1.85x over one worker, 1.51x for two).
+    Not ``min(K, CPUs)``: with more subtasks than cores, a worker per core leaves cores idle while
+    some train their last subtask, whereas a process per subtask keeps every core busy
+    (``docs/arosac.md``, Benchmarks).
     """
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return 1 if cpus <= 1 else max(1, num_subtasks)
@@ -639,8 +639,8 @@ class AROSAC(BaseAlgorithm):
         It holds the networks, D, the entropy coefficients, the iteration count and each subtask
         SAC's optimiser states and step counters (``training_states``), and the replay buffers go
         with it (``save_replay_buffer``); every iteration reseeds its SACs and starts fresh
-        episodes. False for a model saved before the step counters were kept (2026-12-21): its
-        SACs would count their ``learning_starts`` again.
+        episodes. False for a model saved before the step counters were kept: its SACs would
+        count their ``learning_starts`` again.
         """
         states = getattr(self, "training_states", None) or []
         return all(state is None or "num_timesteps" in state for state in states)

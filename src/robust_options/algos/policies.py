@@ -442,8 +442,8 @@ class MultiTaskCritic(nn.Module):
 
     optimizer: th.optim.Optimizer  # set by MultiTaskPolicy
     #: Up to this many observation features the first layer multiplies ``[s, a]``, copied per
-    #: critic, in one product instead of the split (``benchmarks/bench_critic_widths.py``: on
-    #: Rooms' 2 features the split's extra calls cost more than the copy; it pays on wide inputs).
+    #: critic, in one product instead of the split (``benchmarks/investigations/bench_critic_widths.py``:
+    #: on Rooms' 2 features the split's extra calls cost more than the copy; it pays on wide inputs).
     narrow_features: int = 64
 
     def __init__(
@@ -736,10 +736,11 @@ class MultiTaskPolicy(BasePolicy):
     def _switch_flags(self, mode: bool) -> bool:
         """Set ``training`` on the policy, actor and critic modules directly, if that is all ``train`` does.
 
-        SB3 switches the mode two or three times per env step; ``nn.Module.train`` walks the module
-        tree through ``nn.Module.__setattr__``, about a tenth of a Rooms update (small networks:
-        per-call overhead, not arithmetic). Where no module overrides ``train`` and the target is in
-        evaluation mode, the same flags are set from a list made once. Returns False otherwise.
+        SB3 switches the mode two or three times per env step, and ``nn.Module.train`` walks the
+        module tree through ``nn.Module.__setattr__``: on small networks that per-call overhead, not
+        arithmetic, is a real share of an update (``docs/rosac.md``, Benchmarks). Where no module
+        overrides ``train`` and the target is in evaluation mode, the same flags are set from a list
+        made once. Returns False otherwise.
         """
         modules = self.__dict__.get("_mode_modules")
         if modules is None:

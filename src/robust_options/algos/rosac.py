@@ -265,7 +265,7 @@ class ROSAC(OffPolicyAlgorithm):
             :func:`~robust_options.algos.policies.resolve_precision`); ``"fp32"``; or ``"bf16"``
             (float32 weights, gradients, optimiser state, losses and targets; only the products
             with the wide observation are bfloat16). Acting is always float32. On F1/10th bf16
-            learns as float32 does, 1.4-1.7x faster (``docs/rosac.md``, Precision).
+            learns as float32 does, and faster (``docs/rosac.md``, Precision, has the figures).
         update_schedule: ``"every_step"``: every gradient step updates every subtask (each on
             its own ``batch_size`` rows) once SB3's ``learning_starts`` env steps have passed.
             ``"per_subtask"``: the authors' schedule (keyshor/rosac, ``hybrid_gym/rl/sac/masac.py``,

@@ -129,7 +129,7 @@ class SubtaskSAC(SAC):
     * the critics' parameters do not require gradients while the actor's loss is differentiated.
       SB3 computes the critics' weight gradients there too, and the critic's next ``zero_grad``
       throws them away; on F1/10th they are two products over the 1,083 inputs of the critics'
-      first layers, about a tenth of an update;
+      first layers;
     * gradients are cleared by :func:`~robust_options.algos.policies.clear_gradients`, which sets
       them to ``None`` as ``zero_grad()`` does, without its bookkeeping;
     * the Polyak average is two multi-tensor operations over all target tensors, the per-element

@@ -305,8 +305,8 @@ def evaluate(
             per-subtask limit), so that the training cap does not cut evaluation tasks.
         torch_threads: torch's intra-op threads during the evaluation (restored afterwards).
             Small policy networks on batches of at most a few hundred rows run fastest on one
-            thread, and several threads on busy cores can be ten times slower; ``None`` leaves
-            torch's setting alone.
+            thread, and several threads on busy cores are far slower (``docs/evaluation.md``);
+            ``None`` leaves torch's setting alone.
         wrapper: applied to every env copy (``wrapper(env) -> wrapped env``), e.g.
             ``gymnasium.wrappers.FlattenObservation`` for a policy trained behind it; the policy
             sees the wrapped observations. ``None``: the env's Dict observations.

@@ -53,8 +53,8 @@ def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[f
 
 def _iqm(scores: np.ndarray) -> np.ndarray:
     """Per column (axis 2 of rliable's runs x tasks x columns array, one task), rliable's
-    ``aggregate_iqm`` (SciPy's ``trim_mean(..., 0.25)``) by sorting: the same trimmed values, about
-    ten times faster, which the thousands of resamples need."""
+    ``aggregate_iqm`` (SciPy's ``trim_mean(..., 0.25)``) by sorting: the same trimmed values at a
+    cost the thousands of resamples can afford."""
     ordered = np.sort(scores[:, 0, :], axis=0)
     cut = int(0.25 * ordered.shape[0])
     return ordered[cut : ordered.shape[0] - cut].mean(axis=0)

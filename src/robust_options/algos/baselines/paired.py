@@ -66,11 +66,8 @@ __all__ = [
 # clipped surrogate.
 #
 # state_dependent_std: the authors' actors have a state-dependent log-std head. On Rooms it is off
-# (one learnt log-std per subtask, as SB3's PPO): with the head, PPO narrows the start states'
-# heading noise while the policy learns that crashing into the obstacle (-25) beats a time-out (-B =
-# -50), and never finds the `left` exit (0.00 after 150k steps); SB3's PPO on the same shaped
-# problem, and this PPO with a state-independent log-std, learn it (benchmarks/bench_ppo_check.py,
-# docs/baselines.md).
+# (one learnt log-std per subtask, as SB3's PPO): with the head PPO stops exploring before it finds
+# the `left` exit (docs/baselines.md, Verification; benchmarks/investigations/bench_ppo_check.py).
 PAIRED_HYPERPARAMETERS: dict[str, dict[str, Any]] = {
     "RobustRooms-v0": dict(
         net_arch=[64, 64],
