@@ -1,19 +1,19 @@
 """Two checkouts of the library timed side by side: ROSAC's training throughput, A against B.
 
 A lever worth a few percent is lost in a shared machine's drift between two runs of
-``bench_throughput.py``. Here both checkouts train at the same time, each in its own process and
+``benchmarks/bench_throughput.py``. Here both checkouts train at the same time, each in its own process and
 both pinned to the same CPU (``--cpu``), so both see the same load. Each process times ROSAC (its
 defaults, one gradient step per env step) and SB3's SAC doing the same arithmetic (the
 configurations of ``bench_throughput.py``), interleaved, ``--repeats`` times ``--steps`` env
 steps. SAC runs the same code in both processes: its two rates are the control. The two processes
 need not get equal shares of the CPU, so the lever is B's ROSAC-to-SAC ratio over A's.
 
-    python benchmarks/bench_ab.py --a /tmp/main-checkout --b . --env rooms --cpu 1
-    python benchmarks/bench_ab.py --a ../old --b . --env f110 --steps 50 --repeats 8 --name ab_f110
+    python benchmarks/investigations/bench_ab.py --a /tmp/main-checkout --b . --env rooms --cpu 1
+    python benchmarks/investigations/bench_ab.py --a ../old --b . --env f110 --steps 50 --repeats 8 --name ab_f110
 
 Each checkout's library is imported from ``<checkout>/src``; this script and
-``bench_throughput.py`` (which builds the models) come from this checkout. The results go to
-``results/NAME.{json,md}`` with both checkouts' commits.
+``benchmarks/bench_throughput.py`` (which builds the models) come from this checkout. The results go
+to ``investigations/results/ab/NAME.{json,md}`` with both checkouts' commits.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE / "results"
+RESULTS = HERE / "results" / "ab"
 ENVS = {"f110": "RobustF110-v0", "rooms": "RobustRooms-v0"}
 
 
@@ -38,7 +38,7 @@ def worker(env_id: str, steps: int, repeats: int, warmup: int) -> dict[str, Any]
     import torch as th
 
     th.set_num_threads(1)
-    sys.path.insert(0, str(HERE))
+    sys.path.insert(0, str(HERE.parent))  # benchmarks/, where bench_throughput.py builds the models
     from bench_throughput import make_rosac, make_sac
 
     import robust_options

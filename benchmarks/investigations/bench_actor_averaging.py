@@ -8,9 +8,9 @@ deterministic policies (and those of slower averages, ``--slow-taus``, kept besi
 scored only) by an exhaustive evaluation: every task of ``--length`` subtasks,
 ``--episodes`` each (seeded alike for both actors), its worst task and the mean over tasks.
 
-    python benchmarks/bench_actor_averaging.py --seeds 0 1 --steps 100000 --every 1000
+    python benchmarks/investigations/bench_actor_averaging.py --seeds 0 1 --steps 100000 --every 1000
 
-writes ``results/actor_averaging.{json,md}`` (per seed and actor: the first probe whose worst task
+writes ``investigations/results/actor_averaging/NAME.{json,md}`` (per seed and actor: the first probe whose worst task
 succeeded in every episode, then the share of later probes with worst task >= 0.75, the number of
 probes whose worst task fell to 0, the mean of the per-task means) and prints the Markdown.
 """
@@ -36,10 +36,10 @@ from robust_options.algos import ROSAC
 from robust_options.eval.evaluate import evaluate
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent))  # benchmarks/, for _machine
 from _machine import machine  # noqa: E402
 
-RESULTS = HERE / "results"
+RESULTS = HERE / "results" / "actor_averaging"
 ACTORS = ("online", "averaged")
 
 
@@ -182,7 +182,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parser.parse_args(argv)
     th.set_num_threads(args.threads)
     report: dict[str, Any] = {
-        "command": "python benchmarks/bench_actor_averaging.py " + " ".join(sys.argv[1:] if argv is None else argv),
+        "command": " ".join(
+            ["python", "benchmarks/investigations/bench_actor_averaging.py", *(sys.argv[1:] if argv is None else argv)]
+        ),
         "machine": machine(threads=args.threads),
         **{key: getattr(args, key) for key in ("steps", "every", "start", "length", "episodes", "slow_taus")},
         "runs": [],

@@ -11,8 +11,8 @@ subtasks of ``--batch`` rows, two critics, ``--hidden`` units), interleaved, one
 * ``actor loss``: the weights frozen, backward into the actions only;
 * ``target``: forward without gradients.
 
-    python benchmarks/bench_critic_widths.py
-    python benchmarks/bench_critic_widths.py --widths 2 64 1081 --repeats 9
+    python benchmarks/investigations/bench_critic_widths.py
+    python benchmarks/investigations/bench_critic_widths.py --widths 2 64 1081 --repeats 9
 
 The machine may be shared: read the ratios, each measured in one run.
 """
@@ -28,13 +28,16 @@ from pathlib import Path
 from typing import Any
 
 import torch as th
-from _machine import machine
 
 import robust_options
 from robust_options._io import write_report
 from robust_options.algos.policies import MultiTaskCritic
 
-RESULTS = Path(__file__).resolve().parent / "results"
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))  # benchmarks/, for _machine
+from _machine import machine  # noqa: E402
+
+RESULTS = HERE / "results" / "critic_widths"
 FORMS = {"split": 0, "one product": 10**9}  # the narrow_features that forces each form
 PASSES = ("critic loss", "actor loss", "target")
 

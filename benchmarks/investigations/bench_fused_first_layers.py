@@ -17,8 +17,8 @@ critics), interleaved, one torch thread:
 Each in float32 and, with ``--bf16``, bfloat16 (emulated where the CPU has no AVX512-BF16/AMX, as
 the results say).
 
-    python benchmarks/bench_fused_first_layers.py
-    python benchmarks/bench_fused_first_layers.py --repeats 15 --bf16
+    python benchmarks/investigations/bench_fused_first_layers.py
+    python benchmarks/investigations/bench_fused_first_layers.py --repeats 15 --bf16
 
 The machine may be shared: read the ratios, each measured in one run.
 """
@@ -34,12 +34,15 @@ from pathlib import Path
 from typing import Any
 
 import torch as th
-from _machine import machine
 
 import robust_options
 from robust_options._io import write_report
 
-RESULTS = Path(__file__).resolve().parent / "results"
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))  # benchmarks/, for _machine
+from _machine import machine  # noqa: E402
+
+RESULTS = HERE / "results" / "fused_first_layers"
 
 
 def products(

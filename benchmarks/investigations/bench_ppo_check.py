@@ -19,9 +19,11 @@ Each run prints the training completion rate per 10% of the budget and, at the e
 deterministic policy's completion rate of ``[s]`` over ``--eval-episodes`` episodes from the env's
 start distribution.
 
-    python benchmarks/bench_ppo_check.py sb3 --subtask left --steps 75000 --seed 0
-    python benchmarks/bench_ppo_check.py ours --subtask left --steps 40000 --seed 0 --state-dependent-std yes
-    python benchmarks/bench_ppo_check.py ours --subtask left --steps 40000 --seed 0 --state-dependent-std no
+    python benchmarks/investigations/bench_ppo_check.py sb3 --subtask left --steps 75000 --seed 0
+    python benchmarks/investigations/bench_ppo_check.py ours --subtask left --steps 40000 --seed 0 \\
+        --state-dependent-std yes
+    python benchmarks/investigations/bench_ppo_check.py ours --subtask left --steps 40000 --seed 0 \\
+        --state-dependent-std no
 """
 
 from __future__ import annotations

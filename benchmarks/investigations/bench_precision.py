@@ -3,10 +3,10 @@
 Trains ROSAC with ``precision="fp32"`` and ``precision="bf16"`` (everything else the env's
 defaults) on the same seeds, evaluating every ``--eval-every`` env steps against the random
 adversary (``--episodes`` episodes, tasks of the env's evaluation length), and writes
-``benchmarks/results/precision_<env>.{json,md}`` with the curves and wall-clock.
+``benchmarks/investigations/results/precision/precision_<env>.{json,md}`` with the curves and wall-clock.
 
-    python benchmarks/bench_precision.py rooms --steps 60000 --seeds 0 1
-    python benchmarks/bench_precision.py f110 --steps 200000 --eval-every 50000 --seeds 0
+    python benchmarks/investigations/bench_precision.py rooms --steps 60000 --seeds 0 1
+    python benchmarks/investigations/bench_precision.py f110 --steps 200000 --eval-every 50000 --seeds 0
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from robust_options._io import write_report
 from robust_options.algos import ROSAC
 from robust_options.eval import evaluate
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = Path(__file__).resolve().parent / "results" / "precision"
 ENVS = {"rooms": ("RobustRooms-v0", 5), "f110": ("RobustF110-v0", 25)}
 
 

@@ -14,10 +14,11 @@ For a ROSAC (or ROSAC_a) model on ``RobustF110-v0`` this script measures, with d
   believes hardest, shown beside the segment that fails most.
 
 It writes ``<out>.json``, ``<out>.md`` and ``<out>.png`` (five panels: each segment's walls, completion
-region and crash points). Example (a few minutes on one core):
+region and crash points); ``--out`` defaults to ``investigations/results/diagnose_f110/f110_diagnosis``.
+Example (a few minutes on one core):
 
-    python benchmarks/diagnose_f110.py benchmarks/results/models/f110_rosac_seed0.zip \\
-        --episodes 200 --pair-episodes 40 --out benchmarks/results/f110_diagnosis
+    python benchmarks/investigations/diagnose_f110.py benchmarks/results/models/f110_rosac_seed0.zip \\
+        --episodes 200 --pair-episodes 40
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from robust_options.algos.rosac import ROSAC
 from robust_options.envs.f110.segments import F110_SUBTASKS, SEGMENTS
 
 ENV_ID = "RobustF110-v0"
+RESULTS = Path(__file__).resolve().parent / "results" / "diagnose_f110"
 
 
 def _outcome(info: dict[str, Any], terminated: bool, truncated: bool) -> str | None:
@@ -258,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pair-episodes", type=int, default=40, help="episodes per (preceding, current) pair")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--out", default="benchmarks/results/f110_diagnosis", help="output path without suffix")
+    parser.add_argument("--out", default=str(RESULTS / "f110_diagnosis"), help="output path without suffix")
     args = parser.parse_args(argv)
     for name in ("episodes", "length", "pair_episodes", "threads"):
         if getattr(args, name) < 1:

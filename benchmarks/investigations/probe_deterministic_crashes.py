@@ -5,8 +5,9 @@ Acts deterministically (``predict(..., deterministic=True)``, as evaluation does
 the deterministic action and of ``--samples`` actions sampled from the online actor there. A
 critic that values the crashing action as the sampled ones was never corrected on it.
 
-    python benchmarks/probe_deterministic_crashes.py RUN/checkpoints/model_210000_steps.zip \\
-        --task left-right-left-left-right --episodes 100 --out benchmarks/results/probe_crashes.md
+    python benchmarks/investigations/probe_deterministic_crashes.py RUN/checkpoints/model_210000_steps.zip \\
+        --task left-right-left-left-right --episodes 100 \\
+        --out benchmarks/investigations/results/probe_deterministic_crashes/probe_crashes.md
 """
 
 from __future__ import annotations
