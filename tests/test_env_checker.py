@@ -23,7 +23,9 @@ from robust_options.envs.env_checker import (
 )
 from robust_options.envs.rooms import RoomsEnv
 from rooms_controller import safe_action
+from test_f110_blocked import controller_action as blocked_action
 from test_f110_env import follow_the_gap
+from test_f110_obstacle_testing import controller_action as hall_action
 from test_f110_rooms import controller_action
 from two_doors_controller import DoorPolicy
 
@@ -39,6 +41,9 @@ CONTROLLERS = {
     "RobustTwoDoorRooms-v0": lambda env: DoorPolicy(up_x=2.0).act,
     "RobustF110-v0": _f110_policy,
     "RobustF110Rooms-v0": lambda env: lambda obs: controller_action(env.unwrapped.state, int(obs["subtask"])),
+    "RobustF110Blocked-v0": lambda env: lambda obs: blocked_action(env.unwrapped.state),
+    "RobustF110Turn-v0": _f110_policy,
+    "RobustF110ObstacleTesting-v0": lambda env: lambda obs: hall_action(env.unwrapped.state, int(obs["subtask"])),
     "RobustGridRooms-v0": lambda env: None,
 }
 

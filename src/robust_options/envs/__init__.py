@@ -32,8 +32,11 @@ from robust_options.envs.rooms import RoomsEnv
 
 # Imported on first use: the F1/10th and finite modules compile numba kernels or need scipy.
 _LAZY_EXPORTS = {
+    "F110BlockedEnv": "f110",
     "F110Env": "f110",
+    "F110ObstacleTestingEnv": "f110",
     "F110RoomsEnv": "f110",
+    "F110TurnEnv": "f110",
     "FiniteMultiTaskEnv": "finite",
     "FiniteMultiTaskMDP": "finite",
     "GridRoomsEnv": "finite",

@@ -356,6 +356,83 @@ BUILTIN_ENVS: tuple[EnvInfo, ...] = (
         },
         description="F1/10th car through a room, past a random obstacle, into a hall (the authors' f110_rooms)",
     ),
+    EnvInfo(
+        id="RobustF110Blocked-v0",
+        entry_point="robust_options.envs.f110.blocked:F110BlockedEnv",
+        short_name="f110_blocked",
+        # F1/10th's (the paper's); the authors' test/f110_blocked/eval.py drives until 100 jumps. One
+        # subtask: a task is it repeated, so the exhaustive adversary has one task of each length.
+        evaluation_task_length=25,
+        max_episode_steps=500,  # F1/10th's training cap (the authors' 50 steps per subtask are the env's default)
+        # The authors train f110_blocked with TD3 only (test/f110_blocked/cegrl.py, train.py: lr 3e-4,
+        # batch 100, buffer 50,000, (200, 50) networks, action noise 4.0), never with ROSAC or SAC:
+        # these are F1/10th's settings (test/f110_turn/masac.py), the SAC baseline's batch 1 x 128.
+        hyperparameters={
+            "rosac": dict(
+                learning_rate=1e-3, ent_coef=0.06, batch_size=128, learning_starts=10_000, net_arch=[128, 128]
+            ),
+            "sac": dict(
+                learning_rate=1e-3,
+                ent_coef=0.06,
+                batch_size=128,
+                learning_starts=10_000,
+                tau=0.005,
+                gamma=0.99,
+                policy_kwargs=dict(net_arch=[128, 128]),
+            ),
+        },
+        description="F1/10th car up a wide hall past a block every 15 m, one subtask (the authors' f110_blocked)",
+    ),
+    EnvInfo(
+        id="RobustF110Turn-v0",
+        entry_point="robust_options.envs.f110.turn:F110TurnEnv",
+        short_name="f110_turn",
+        evaluation_task_length=25,  # the authors' test/f110_turn/masac.py: MAX_JUMPS = 25
+        max_episode_steps=500,  # masac.py's 500 steps per episode
+        # This env's own scripts give F1/10th's settings (test/f110_turn/masac.py: lr 1e-3, alpha 0.06,
+        # batch 128 per subtask, (128, 128) networks), as RobustF110-v0's entry; the SAC baseline's batch 5 x 128.
+        hyperparameters={
+            "rosac": dict(
+                learning_rate=1e-3, ent_coef=0.06, batch_size=128, learning_starts=10_000, net_arch=[128, 128]
+            ),
+            "sac": dict(
+                learning_rate=1e-3,
+                ent_coef=0.06,
+                batch_size=640,
+                learning_starts=10_000,
+                tau=0.005,
+                gamma=0.99,
+                policy_kwargs=dict(net_arch=[128, 128]),
+            ),
+        },
+        description="F1/10th car over a straight, square and sharp turns as obstacle modes (the authors' f110_turn)",
+    ),
+    EnvInfo(
+        id="RobustF110ObstacleTesting-v0",
+        entry_point="robust_options.envs.f110.obstacle_testing:F110ObstacleTestingEnv",
+        short_name="f110_obstacle_testing",
+        # F1/10th's (the paper's); the authors' test/f110_obstacle_testing/eval.py drives until 100 jumps.
+        evaluation_task_length=25,
+        max_episode_steps=500,  # F1/10th's training cap (train.py's 100 steps per mode are the env's default)
+        # The authors train f110_obstacle_testing with TD3 only (test/f110_obstacle_testing/train.py:
+        # stable-baselines 2, batch 512, (200, 50) networks, action noise 4.0), never with ROSAC or SAC:
+        # these are F1/10th's settings (test/f110_turn/masac.py), the SAC baseline's batch 6 x 128.
+        hyperparameters={
+            "rosac": dict(
+                learning_rate=1e-3, ent_coef=0.06, batch_size=128, learning_starts=10_000, net_arch=[128, 128]
+            ),
+            "sac": dict(
+                learning_rate=1e-3,
+                ent_coef=0.06,
+                batch_size=768,
+                learning_starts=10_000,
+                tau=0.005,
+                gamma=0.99,
+                policy_kwargs=dict(net_arch=[128, 128]),
+            ),
+        },
+        description="F1/10th car over a straight, turns, a hall with an obstacle (the authors' f110_obstacle_testing)",
+    ),
 )
 
 

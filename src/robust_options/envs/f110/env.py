@@ -202,7 +202,10 @@ class LidarCarEnv(MultiTaskEnv[np.ndarray]):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
     # A step drives at most MAX_SPEED * TIME_STEP (speeds start and relax within [0, MAX_SPEED]), so the
     # L1 distance to the goal falls by at most sqrt(2) times that; a crash replaces the reward.
-    reward_bounds = (CRASH_REWARD, STEP_REWARD + PROGRESS_GAIN * math.sqrt(2.0) * MAX_SPEED * TIME_STEP)
+    reward_bounds: tuple[float, float] | None = (
+        CRASH_REWARD,
+        STEP_REWARD + PROGRESS_GAIN * math.sqrt(2.0) * MAX_SPEED * TIME_STEP,
+    )
 
     def __init__(
         self,

@@ -7,12 +7,16 @@ The authors' later F1/10th benchmarks (keyshor/rosac, ``hybrid_gym/envs/f110_roo
 drawn anew at every entry into the subtask, with extra regions where ending a step is a crash, a goal
 point for the reward and a goal region that completes the subtask. Here one :class:`ObstacleMode`
 describes one such subtask's geometry as data, and :class:`F110ObstacleEnv` is the multi-task env of
-any tuple of them (:mod:`robust_options.envs.f110.rooms` is the first, ``RobustF110Rooms-v0``).
+any tuple of them (:mod:`robust_options.envs.f110.rooms`, ``RobustF110Rooms-v0``;
+:mod:`robust_options.envs.f110.blocked`, ``RobustF110Blocked-v0``; :mod:`robust_options.envs.f110.turn`,
+``RobustF110Turn-v0``; :mod:`robust_options.envs.f110.obstacle_testing`, ``RobustF110ObstacleTesting-v0``,
+whose earlier modes add a motor, a reward and a centre line of their own).
 
 State of :class:`F110ObstacleEnv`: ``(x, y, speed, heading, obstacle_x, obstacle_y, start_heading)``:
 the car's pose and speed in the subtask's frame, the obstacle's centre, and the heading the car had
 when the subtask began (the observation reports the turn since then, as the authors'
-``observe_heading=True``).
+``observe_heading=True``, unless ``observe_heading=False``). A mode without an obstacle still draws
+its centre (the authors' modes always do), so that seeded draws follow theirs.
 
 Rules, per step in subtask ``sigma`` (those of :mod:`robust_options.envs.f110.env`, the reward's goal
 point and the walls being the subtask's):
@@ -22,14 +26,21 @@ point and the walls being the subtask's):
   of the subtask's unsafe regions; the reward is then ``-100`` and the episode terminates;
 * otherwise ``-3 + 10 (|g - p|_1 - |g - p'|_1)`` with ``g`` the goal point;
 * completion: the end of a safe step inside the goal region (half-planes ``a x + b y <= c``);
-* jump into ``sigma'``: the pose is carried rigidly from the goal pose of ``sigma`` onto the start
-  pose of ``sigma'`` (:func:`~robust_options.envs.f110.env.carry_pose`), the speed kept, the obstacle
-  of ``sigma'`` drawn anew, and ``start_heading`` becomes the new heading.
+* jump into ``sigma'``: the pose is carried rigidly from the goal transition pose of ``sigma`` (its
+  goal pose unless overridden) onto the start transition pose of ``sigma'`` (its start pose unless
+  overridden; :func:`~robust_options.envs.f110.env.carry_pose`), the speed kept, the obstacle of
+  ``sigma'`` drawn anew, and ``start_heading`` becomes the new heading.
 
-Not modelled (no env here needs them yet): the authors' previous-LiDAR observations
-(``observe_previous_lidar``), side-slip (``use_beta``), a mode one-hot in the observation, and jump
-poses that differ from the start and goal poses (``override_*_transition_pos``, used by
-``f110_blocked``).
+Options of the authors' modes that the envs here use: jump poses other than the start and goal poses
+(their ``override_start_transition_pos`` and ``override_goal_transition_pos``, used by
+``f110_blocked``: :attr:`ObstacleMode.start_transition`, :attr:`ObstacleMode.goal_transition`), and
+an observation without the turn (their ``observe_heading=False``, as in ``f110_turn``:
+``F110ObstacleEnv(observe_heading=False)``).
+
+Not modelled (no env here needs them): the authors' previous-LiDAR observations
+(``observe_previous_lidar``, ``observe_previous_lidar_avg``: ``f110_blocked`` asks for the average,
+but their mode's constructor sets both flags from ``observe_previous_lidar``, which it is not given,
+so none of their envs observes either), side-slip (``use_beta``) and a mode one-hot in the observation.
 """
 
 from __future__ import annotations
@@ -158,11 +169,12 @@ class ObstacleMode:
         obstacle: the obstacle's closed polygons ``(V, 2)``, vertices relative to its centre
             (empty: no obstacle).
         obstacle_box: ``(x_low, x_high, y_low, y_high)``: the centre is drawn uniformly in it, x first.
-        start: the nominal start pose ``(x, y, heading)``; a jump into the subtask lands relative to it.
+        start: the nominal start pose ``(x, y, heading)``; a jump into the subtask lands relative to it
+            unless ``start_transition`` says otherwise.
         start_noise: half-widths ``(x, y, heading)`` of the uniform noise about ``start``.
         start_speed: ``(centre, half-width)`` of the uniform start speed.
-        goal: the goal pose ``(x, y, heading)``: its point is the reward's L1 target, the pose the
-            jump out of the subtask is carried from.
+        goal: the goal pose ``(x, y, heading)``: its point is the reward's L1 target, and the pose the
+            jump out of the subtask is carried from unless ``goal_transition`` says otherwise.
         goal_region: ``(H, 3)`` half-planes ``a x + b y <= c`` whose intersection completes the subtask.
         unsafe_regions: half-plane regions ``(H, 3)`` where ending a step is a crash.
         interior: the drivable area's polygon ``(V, 2)``, for checking given start states and drawing.
@@ -171,6 +183,10 @@ class ObstacleMode:
             authors' ``override_start_region`` of their per-mode ``reset``, which NAIVE trains from
             (``None``: the nominal start distribution).
         naive_start_probability: how often that region is used instead of the nominal start.
+        start_transition: the pose a jump *into* the subtask lands relative to (the authors'
+            ``override_start_transition_pos``; ``None``: ``start``).
+        goal_transition: the pose a jump *out of* the subtask is carried from (the authors'
+            ``override_goal_transition_pos``; ``None``: ``goal``).
     """
 
     name: str
@@ -187,6 +203,8 @@ class ObstacleMode:
     view: tuple[float, float, float, float]
     naive_start_region: tuple[float, float, float, float, float, float] | None = None
     naive_start_probability: float = 0.9
+    start_transition: Pose | None = None
+    goal_transition: Pose | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str):
@@ -228,6 +246,10 @@ class ObstacleMode:
                 raise ValueError(f"naive_start_region must have low <= high in each pair, got {region}")
             set_("naive_start_region", region)
         set_("naive_start_probability", probability(self.naive_start_probability, "naive_start_probability"))
+        # Resolved here, so that the jump reads one pose either way (the authors' start_trans_*, goal_trans_*).
+        for field, nominal in (("start_transition", self.start), ("goal_transition", self.goal)):
+            value = getattr(self, field)
+            set_(field, nominal if value is None else _floats(value, field, 3))
 
     # ------------------------------------------------------------------ packed arrays for the kernels
     @functools.cached_property
@@ -315,10 +337,13 @@ class ObstacleMode:
 def jump_state(state: np.ndarray, source: ObstacleMode, target: ObstacleMode, rng: np.random.Generator) -> np.ndarray:
     """The state after the jump from a final state of ``source`` into ``target``.
 
-    The pose is carried from ``source.goal`` onto ``target.start`` (rigidly), the speed is kept, the
-    target's obstacle is drawn from ``rng`` and the turn observed from then on starts at zero.
+    The pose is carried rigidly from ``source.goal_transition`` onto ``target.start_transition`` (the
+    goal and start poses unless a mode overrides them), the speed is kept, the target's obstacle is
+    drawn from ``rng`` and the turn observed from then on starts at zero.
     """
-    x, y, heading = carry_pose(float(state[0]), float(state[1]), float(state[3]), source.goal, target.start)
+    goal, start = source.goal_transition, target.start_transition
+    assert goal is not None and start is not None  # __post_init__ resolved them
+    x, y, heading = carry_pose(float(state[0]), float(state[1]), float(state[3]), goal, start)
     obstacle_x, obstacle_y = target.draw_obstacle(rng)
     return np.array([x, y, float(state[2]), heading, obstacle_x, obstacle_y, heading])
 
@@ -335,14 +360,19 @@ class F110ObstacleEnv(LidarCarEnv):
         adversary: who picks the next subtask (default uniform random).
         num_beams: LiDAR beams spread over -115 .. +115 deg.
         range_noise: standard deviation (metres) of Gaussian noise on every range.
-        action: ``"throttle_steering"`` (2-D, the authors' obstacle modes always have it) or
+        action: ``"throttle_steering"`` (2-D, the authors' obstacle modes default to it) or
             ``"steering"`` (1-D, constant throttle u = 16).
+        observe_heading: whether the observation ends with the turn since the subtask began (the
+            authors' ``observe_heading``); ``False``: the LiDAR ranges alone.
         completion_bonus: B.
         gamma: discount.
         render_mode: ``"rgb_array"``, ``"human"`` or ``None``.
         render_size: frame width in pixels.
         render_beams: at most this many LiDAR rays are drawn (evenly picked).
     """
+
+    #: The fastest speed the car reaches (m/s): the bound on given start states' speeds.
+    max_speed: float = MAX_SPEED
 
     def __init__(
         self,
@@ -356,6 +386,7 @@ class F110ObstacleEnv(LidarCarEnv):
         num_beams: int = NUM_BEAMS,
         range_noise: float = 0.0,
         action: str = "throttle_steering",
+        observe_heading: bool = True,
         completion_bonus: float = COMPLETION_BONUS,
         gamma: float = 0.99,
         render_mode: str | None = None,
@@ -366,6 +397,10 @@ class F110ObstacleEnv(LidarCarEnv):
             raise TypeError(f"modes must be a sequence of ObstacleMode, got {type(modes).__name__}")
         if not modes or not all(isinstance(m, ObstacleMode) for m in modes):
             raise TypeError("modes must hold at least one ObstacleMode, and only ObstacleModes")
+        if not isinstance(observe_heading, (bool, np.bool_)):
+            raise TypeError(f"observe_heading must be a bool, got {type(observe_heading).__name__}")
+        # Read by _observation_space, which the base class's constructor calls.
+        self.observe_heading = bool(observe_heading)
         super().__init__(
             subtasks=[m.name for m in modes],
             subtask_time_limit=subtask_time_limit,
@@ -388,6 +423,8 @@ class F110ObstacleEnv(LidarCarEnv):
         self._walls_cache: list[tuple[tuple[float, float], np.ndarray] | None] = [None] * len(self.modes)
 
     def _observation_space(self, lidar: spaces.Box) -> spaces.Box:
+        if not self.observe_heading:
+            return lidar
         # The LiDAR, then the turn since the subtask began, wrapped into [-pi, pi).
         low = np.append(lidar.low, np.float32(-math.pi))
         high = np.append(lidar.high, np.float32(math.pi))
@@ -399,10 +436,13 @@ class F110ObstacleEnv(LidarCarEnv):
         return self._walls(parse_subtask(subtask, self.subtasks), obstacle_x, obstacle_y)
 
     def _walls(self, index: int, obstacle_x: float, obstacle_y: float) -> np.ndarray:
+        mode = self.modes[index]
+        if not mode.obstacle:  # the drawn centre moves nothing
+            return mode.wall_segments
         key = (float(obstacle_x), float(obstacle_y))
         cached = self._walls_cache[index]
         if cached is None or cached[0] != key:
-            cached = (key, self.modes[index].segments(*key))
+            cached = (key, mode.segments(*key))
             self._walls_cache[index] = cached
         return cached[1]
 
@@ -444,8 +484,8 @@ class F110ObstacleEnv(LidarCarEnv):
         if not np.isfinite(values).all():
             raise ValueError(f"initial_state must be finite, got {tuple(values.tolist())}")
         x, y, speed, heading = (float(v) for v in values[:4])
-        if not 0.0 <= speed <= MAX_SPEED:
-            raise ValueError(f"initial_state speed must lie in [0, {MAX_SPEED:g}] m/s, got {speed}")
+        if not 0.0 <= speed <= self.max_speed:
+            raise ValueError(f"initial_state speed must lie in [0, {self.max_speed:g}] m/s, got {speed}")
         if not mode.contains_interior(x, y):
             raise ValueError(f"initial_state position ({x}, {y}) lies outside the drivable area of subtask {name!r}")
         distance = float(wall_distance(x, y, mode.wall_segments))
@@ -514,8 +554,11 @@ class F110ObstacleEnv(LidarCarEnv):
 
     def _observe(self, state: np.ndarray, subtask: int) -> np.ndarray:
         x, y, _, heading, obstacle_x, obstacle_y, start_heading = state.tolist()
+        walls = self._walls(subtask, obstacle_x, obstacle_y)
+        if not self.observe_heading:
+            return self._noisy_lidar(x, y, heading, walls)
         out = np.empty(self.num_beams + 1, dtype=np.float32)
-        self._noisy_lidar(x, y, heading, self._walls(subtask, obstacle_x, obstacle_y), out[:-1])
+        self._noisy_lidar(x, y, heading, walls, out[:-1])
         out[-1] = (heading - start_heading + math.pi) % (2.0 * math.pi) - math.pi  # the turn, in [-pi, pi)
         return out
 
