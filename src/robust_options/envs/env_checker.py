@@ -218,7 +218,9 @@ def check_completion_info(env: gym.Env, policy: Policy | None = None, seed: int 
     k = multitask.num_subtasks
     inner_space = cast(spaces.Dict, env.observation_space)["observation"]
     completions = 0
-    for step in _rollout(env, policy, seed, steps) + _completing_steps(env, seed):
+    for i, step in enumerate(_rollout(env, policy, seed, steps) + _completing_steps(env, seed)):
+        # A NaN equals nothing: name it before the comparisons below would report a mismatch.
+        _assert_finite(step, i)
         info, subtask = step.info, int(step.observation["subtask"])
         missing = [key for key in _STEP_KEYS if key not in info]
         assert not missing, f"info misses {missing} (every step carries {list(_STEP_KEYS)})"
@@ -285,13 +287,18 @@ def check_time_limits(env: gym.Env, policy: Policy | None = None, seed: int = 0,
 def check_finite(env: gym.Env, policy: Policy | None = None, seed: int = 0, steps: int = 300) -> None:
     """Every observation, reward and candidate observation of a rollout is finite (NaN and inf are not data)."""
     for i, step in enumerate(_rollout(env, policy, seed, steps)):
-        arrays: dict[str, Any] = {"observation": step.next_observation["observation"], "reward": step.reward}
-        for key in ("candidate_observations", "completion_observation"):
-            if key in step.info:
-                arrays[key] = step.info[key]
-        for name, value in arrays.items():
-            array = np.asarray(value, dtype=np.float64)
-            assert np.isfinite(array).all(), f"step {i}: the {name} is not finite ({array.ravel()[:8].tolist()})"
+        _assert_finite(step, i)
+
+
+def _assert_finite(step: _Step, i: int) -> None:
+    """The step's observation, reward and candidate observations are finite (an ``AssertionError`` names which)."""
+    arrays: dict[str, Any] = {"observation": step.next_observation["observation"], "reward": step.reward}
+    for key in ("candidate_observations", "completion_observation"):
+        if key in step.info:
+            arrays[key] = step.info[key]
+    for name, value in arrays.items():
+        array = np.asarray(value, dtype=np.float64)
+        assert np.isfinite(array).all(), f"step {i}: the {name} is not finite ({array.ravel()[:8].tolist()})"
 
 
 def check_determinism(env: gym.Env, policy: Policy | None = None, seed: int = 0, steps: int = 300) -> None:
