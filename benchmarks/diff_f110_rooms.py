@@ -49,12 +49,9 @@ The jump is compared from their end pose in both, so that its formula alone is c
 from __future__ import annotations
 
 import argparse
-import contextlib
-import importlib.util
 import math
 import sys
 import types
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Generic, TypeVar
 
@@ -66,19 +63,21 @@ from robust_options.envs.f110 import ROOM_MODES, F110RoomsEnv, step_car
 from robust_options.envs.f110.dynamics import MAX_STEERING, MAX_THROTTLE
 from robust_options.envs.f110.obstacles import jump_state
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _f110_reference import (
+    _load,
+    angle_gap,
+    crash_explanation,
+    in_float64,
+    pose_gap,
+    their_state,
+    their_step,
+)
+
 SUBTASKS = ("left", "right", "up")
 THEIR_NAMES = ("f110_room_left", "f110_room_right", "f110_room_up")
 RESULTS = Path(__file__).resolve().parent / "results" / "suite" / "f110_rooms"
 RULES = ("geometry", "start", "crash", "end pose", "reward", "completion", "observation", "jump")
-
-
-def _load(name: str, path: Path) -> types.ModuleType:
-    spec = importlib.util.spec_from_file_location(name, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 def load_reference(reference: Path) -> types.SimpleNamespace:
@@ -153,70 +152,6 @@ def reference_modes(ref: types.SimpleNamespace, bad_start_region: bool = False) 
         observe_heading=True, mode_onehot_indices=None, bad_start_region=bad_start_region,
     )  # fmt: skip
     return [ref.mode.make_room_left(**kwargs), ref.mode.make_room_right(**kwargs), ref.mode.make_room_up(**kwargs)]
-
-
-def _their_state(ref: types.SimpleNamespace, mode: Any, state: np.ndarray) -> Any:
-    x, y, speed, heading, obstacle_x, obstacle_y, start_heading = (float(v) for v in state)
-    lines = mode.compute_obstacle_lines(obstacle_x, obstacle_y)
-    made = ref.obstacle_mode.State.make(
-        x=x, y=y, V=speed, theta=heading, obstacle_x=obstacle_x, obstacle_y=obstacle_y, lines=lines,
-        num_lidar_rays=mode.num_lidar_rays, prev_st=None,
-    )  # fmt: skip
-    return made._replace(start_theta=start_heading)
-
-
-@contextlib.contextmanager
-def _in_float64(ref: types.SimpleNamespace) -> Iterator[None]:
-    """Run their obstacle_mode with ``np.float32`` meaning float64 (walls, rays and scans in float64)."""
-    module = ref.obstacle_mode
-    saved = module.np
-    proxy = types.SimpleNamespace(**{name: getattr(np, name) for name in dir(np) if not name.startswith("__")})
-    proxy.float32 = np.float64
-    module.np = proxy
-    try:
-        yield
-    finally:
-        module.np = saved
-
-
-@contextlib.contextmanager
-def _instants(ref: types.SimpleNamespace, samples: int) -> Iterator[None]:
-    """Run their steps with ``samples`` instants per step instead of their 100 (``TIME_CHECK``)."""
-    module = ref.obstacle_mode
-    saved = module.TIME_CHECK, module.EKAT
-    module.TIME_CHECK = np.linspace(0, module.TIME_STEP, samples)
-    module.EKAT = np.array(np.exp(-module.CAR_ACCEL_CONST * module.TIME_CHECK))
-    try:
-        yield
-    finally:
-        module.TIME_CHECK, module.EKAT = saved
-
-
-def _their_step(ref: types.SimpleNamespace, mode: Any, state: np.ndarray, action: np.ndarray) -> tuple[Any, Any, bool]:
-    """``(state, next state, crashed)`` of one of their steps from our 7-value ``state``."""
-    st0 = _their_state(ref, mode, state)
-    st1 = mode._step_fn(st0, action)
-    return st0, st1, not mode.is_safe(st1)
-
-
-def _crash_explanation(ref: types.SimpleNamespace, mode: Any, state: np.ndarray, action: np.ndarray, ours: bool):
-    """Why their crash answer differs from ours: ``"float32"``, ``"sampling"`` or ``None`` (unexplained)."""
-    with _in_float64(ref):
-        if _their_step(ref, mode, state, action)[2] == ours:
-            return "float32"
-        with _instants(ref, 20_000):
-            if _their_step(ref, mode, state, action)[2] == ours:
-                return "sampling"
-    return None
-
-
-def _angle_gap(a: float, b: float) -> float:
-    return abs((a - b + math.pi) % (2.0 * math.pi) - math.pi)
-
-
-def _pose_gap(a: np.ndarray, b: np.ndarray) -> float:
-    """The largest difference of two ``(x, y, speed, heading)`` (headings modulo 2 pi)."""
-    return max(float(np.max(np.abs(a[:3] - b[:3]))), _angle_gap(float(a[3]), float(b[3])))
 
 
 # ----------------------------------------------------------------------------- geometry and starts
@@ -358,7 +293,7 @@ def compare(reference: Path, moves: int, seed: int, starts: int = 300) -> dict[s
 
     # Their jump as committed: does it run?
     committed = ref.transition_as_committed.F110ObstacleTrans(source=modes[0].name, modes=by_name)
-    probe = _their_state(ref, modes[0], np.array([-5.2, 0.1, 2.0, math.pi, 0.0, -1.3, 1.5]))
+    probe = their_state(ref.obstacle_mode, modes[0], np.array([-5.2, 0.1, 2.0, math.pi, 0.0, -1.3, 1.5]))
     try:
         committed.jump(modes[2].name, probe)
         notes.append("their jump as committed runs")
@@ -371,7 +306,7 @@ def compare(reference: Path, moves: int, seed: int, starts: int = 300) -> dict[s
         mode = modes[k]
         action = rng.uniform(-1.0, 1.0, 2)  # ours: (throttle, steering)
         their_action = np.array([action[1], action[0]])  # theirs: (steering, throttle)
-        st0, st1, their_crash = _their_step(ref, mode, state, their_action)
+        st0, st1, their_crash = their_step(ref.obstacle_mode, mode, state, their_action)
         env.reset(seed=i, options={"task": [SUBTASKS[k]], "initial_state": state})
         observation, reward, _, _, info = env.step(action)
         assert env.state is not None
@@ -382,7 +317,9 @@ def compare(reference: Path, moves: int, seed: int, starts: int = 300) -> dict[s
             "state": np.round(state, 4).tolist(),
             "action": np.round(action, 4).tolist(),
         }
-        explained = None if their_crash == crashed else _crash_explanation(ref, mode, state, their_action, crashed)
+        explained = (
+            None if their_crash == crashed else crash_explanation(ref.obstacle_mode, mode, state, their_action, crashed)
+        )
         if their_crash != crashed:
             directions["theirs crash, ours not" if their_crash else "ours crash, theirs not"] += 1
         tally("crash", their_crash == crashed, {**where, "theirs": their_crash, "ours": crashed}, explained)
@@ -393,31 +330,31 @@ def compare(reference: Path, moves: int, seed: int, starts: int = 300) -> dict[s
         if abs(their_action[0]) * MAX_STEERING <= 1e-5:
             walls = ROOM_MODES[k].segments(state[4], state[5])
             line = np.array(step_car(*state[:4], 0.0, 0.5 * (action[0] + 1.0) * MAX_THROTTLE, walls)[:4])
-            straight = "straight" if _pose_gap(line, their_pose) < 1e-9 else None
+            straight = "straight" if pose_gap(line, their_pose) < 1e-9 else None
         if their_crash == crashed:
             their_reward = float(mode._reward_fn(st0, their_action, st1))
             same = abs(their_reward - reward) < 1e-9
             tally("reward", same, {**where, "theirs": their_reward, "ours": reward}, None if same else straight)
         if their_crash or crashed:
             continue
-        pose_gap = _pose_gap(end[:4], their_pose)
-        tally("end pose", pose_gap < 1e-9, {**where, "gap": pose_gap}, None if pose_gap < 1e-9 else straight)
+        gap = pose_gap(end[:4], their_pose)
+        tally("end pose", gap < 1e-9, {**where, "gap": gap}, None if gap < 1e-9 else straight)
         their_done = bool(mode.goal_region.contains(st1))
         tally("completion", their_done == completed, {**where, "theirs": their_done, "ours": completed})
         theirs_observed = mode._observation_fn(st1)
         ours_observed = info["completion_observation"] if completed else observation["observation"]
         lidar_gap = float(np.max(np.abs(theirs_observed[:-1].astype(np.float64) - ours_observed[:-1])))
-        turn_gap = _angle_gap(float(theirs_observed[-1]), float(ours_observed[-1]))
+        turn_gap = angle_gap(float(theirs_observed[-1]), float(ours_observed[-1]))
         same = lidar_gap < 1e-4 and turn_gap < 1e-6
         explained = None
         if not same:
-            with _in_float64(ref):
+            with in_float64(ref.obstacle_mode):
                 pose = np.array([st1.x, st1.y, st1.V, st1.theta, *state[4:]])
-                exact = mode._observation_fn(_their_state(ref, mode, pose))
+                exact = mode._observation_fn(their_state(ref.obstacle_mode, mode, pose))
             exact_gap = float(np.max(np.abs(exact[:-1] - ours_observed[:-1])))
             if exact_gap < 1e-6:  # our ranges are float32 too: rounded to 5e-7 m at most
                 explained = "float32"
-            elif pose_gap >= 1e-9:
+            elif gap >= 1e-9:
                 explained = straight  # seen from another end pose
         else:
             exact_gap = None
@@ -435,10 +372,10 @@ def compare(reference: Path, moves: int, seed: int, starts: int = 300) -> dict[s
                     abs(theirs.x - ours[0]),
                     abs(theirs.y - ours[1]),
                     abs(theirs.V - ours[2]),
-                    _angle_gap(float(theirs.theta), ours[3]),
+                    angle_gap(float(theirs.theta), ours[3]),
                     abs(theirs.obstacle_x - ours[4]),
                     abs(theirs.obstacle_y - ours[5]),
-                    _angle_gap(float(theirs.start_theta), ours[6]),
+                    angle_gap(float(theirs.start_theta), ours[6]),
                 ]
                 tally("jump", max(gaps) < 1e-9, {**where, "target": SUBTASKS[target], "gap": max(gaps)})
     return {
