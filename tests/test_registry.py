@@ -215,3 +215,57 @@ def test_the_cap_wrapper_keeps_observations_and_rewards():
         assert a[1:4] == b[1:4]
         if a[2] or a[3]:
             break
+
+
+# ---------------------------------------------------------------------------------- names and algorithms
+def test_one_resolver_turns_names_into_ids():
+    assert registry_module.resolve_env_id("rooms") == "RobustRooms-v0"
+    assert registry_module.resolve_env_id("ROOMS") == "RobustRooms-v0"
+    assert registry_module.resolve_env_id("RobustF110-v0") == "RobustF110-v0"
+    assert registry_module.resolve_env_id("CartPole-v1") == "CartPole-v1"  # any Gymnasium id
+    with pytest.raises(ValueError, match=r"unknown environment 'moon'; use one of rooms, .*f110"):
+        registry_module.resolve_env_id("moon")
+
+
+def test_the_algorithm_registry_holds_classes_imported_on_first_use():
+    from robust_options.algos import ROSAC
+
+    rosac = get_algorithm("rosac")
+    assert rosac.cls == "robust_options.algos.rosac:ROSAC" and rosac.algorithm_class() is ROSAC
+    accepted = rosac.accepted_parameters()
+    assert {"deterministic_rollouts", "adversary_epsilon", "learning_rate", "policy_kwargs"} <= accepted
+    assert not {"self", "policy", "env", "seed", "verbose"} & accepted
+    # The env's table first, then the constructor's default (SB3's target_update_interval=1).
+    assert rosac.default_value("RobustRooms-v0", "learning_starts") == 10_000
+    assert rosac.default_value("RobustRooms-v0", "target_update_interval") == 1
+    assert rosac.default_value("RobustRooms-v0", "no_such_setting") is None
+
+
+def test_an_algorithm_registers_by_class_name_alone():
+    from robust_options.algos.registry import AlgorithmSpec
+
+    spec = AlgorithmSpec(
+        "sac_by_name", "SAC named by its import path", cls="stable_baselines3:SAC", policy="MultiInputPolicy"
+    )
+    model = spec.make(gym.make("RobustRooms-v0"), seed=0, learning_starts=5, buffer_size=100)
+    assert type(model).__name__ == "SAC" and model.learning_starts == 5 and model.seed == 0
+    assert "buffer_size" in spec.accepted_parameters()
+    missing = AlgorithmSpec("missing", "a class whose package is not installed", cls="no_such_package.algos:Algo")
+    assert missing.accepted_parameters() is None and missing.default_value(None, "gamma") is None
+    with pytest.raises(ModuleNotFoundError):
+        missing.make(gym.make("RobustRooms-v0"))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({}, "cls: algorithm 'x' needs a class"),
+        ({"make": lambda env, **kw: None}, "cls: algorithm 'x' needs a class"),
+        ({"cls": "stable_baselines3.SAC"}, "cls: 'stable_baselines3.SAC' is not 'module:Class'"),
+    ],
+)
+def test_an_algorithm_without_a_class_or_both_functions_is_refused(kwargs, message):
+    from robust_options.algos.registry import AlgorithmSpec
+
+    with pytest.raises(ValueError, match=message):
+        AlgorithmSpec("x", "refused", **kwargs)

@@ -29,7 +29,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from robust_options.runs import ADVERSARIES, SHORT_ENV_NAMES, RunConfig, RunConfigError, RunFolderError
+from robust_options.envs import registry as env_registry
+from robust_options.envs.registry import SHORT_ENV_NAMES
+from robust_options.runs import ADVERSARIES, RunConfig, RunConfigError, RunFolderError
 
 __all__ = ["SHORT_ENV_NAMES", "build_parser", "main", "parse_assignment", "resolve_env_id"]
 
@@ -84,12 +86,10 @@ def _adversary_list(text: str) -> list[str]:
 
 def resolve_env_id(name: str) -> str:
     """``rooms``/``grid``/``f110`` or a registered Gymnasium id -> the id; ``UsageError`` otherwise."""
-    from robust_options.runs import resolve_env_id as resolve
-
     try:
-        return resolve(name)
-    except RunConfigError as error:
-        raise UsageError(f"ENV: {error.reason}") from None
+        return env_registry.resolve_env_id(name)
+    except ValueError as error:
+        raise UsageError(f"ENV: {error}") from None
 
 
 def _algorithms() -> dict[str, Any]:

@@ -12,18 +12,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
-
-import robust_options  # registers the envs that resolve_env_id looks up
+import robust_options
 from robust_options._runs.errors import RunConfigError
 from robust_options._validation import MAX_STEPS, integer, positive_int
 from robust_options.algos.schedules import schedule_from_data
-from robust_options.envs.registry import EnvTable
+from robust_options.envs import registry as env_registry
+from robust_options.envs.registry import SHORT_ENV_NAMES
 
 __all__ = ["ADVERSARIES", "SHORT_ENV_NAMES", "RunConfig", "code_version", "learning_rate_schedule", "resolve_env_id"]
 
-# Short name -> env id, a live view of the env table (robust_options.envs.registry).
-SHORT_ENV_NAMES = EnvTable(lambda info: info.id, key=lambda info: info.short_name)
 ADVERSARIES = ("random", "mcts", "exhaustive")
 
 
@@ -137,15 +134,11 @@ class RunConfig:
 
 
 def resolve_env_id(name: str) -> str:
-    """``rooms``/``grid``/``f110`` or a registered Gymnasium id -> the id; :class:`RunConfigError` otherwise."""
-    env_id = SHORT_ENV_NAMES.get(str(name).lower(), str(name))
-    if env_id not in gym.registry:
-        raise RunConfigError(
-            f"unknown environment {name!r}; use one of {', '.join(SHORT_ENV_NAMES)} or a registered id "
-            f"such as {', '.join(SHORT_ENV_NAMES.values())}",
-            field="env",
-        )
-    return env_id
+    """:func:`robust_options.envs.registry.resolve_env_id`, refusing with a :class:`RunConfigError` on ``env``."""
+    try:
+        return env_registry.resolve_env_id(name)
+    except ValueError as error:
+        raise RunConfigError(str(error), field="env") from None
 
 
 def learning_rate_schedule(value: Any) -> Any:

@@ -29,7 +29,7 @@ from __future__ import annotations
 import copy
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, cast
 
 import numpy as np
@@ -846,6 +846,24 @@ class MultiTaskPolicy(BasePolicy):
             stacked = self.actor.stack(self.actor.features(th.as_tensor(inner, device=self.device)))
             actions = self.acting_actor(deterministic)(stacked, deterministic=deterministic).cpu().numpy()
         return self.unscale_action(actions[subtask, np.arange(len(subtask))]), state
+
+    def sample_with_generators(self, observation: Any, generators: Sequence[th.Generator]) -> np.ndarray:
+        """Sampled actions (``predict``'s, ``deterministic=False``) for a batch of observations, row
+        ``i``'s noise drawn from ``generators[i]``, in the env's action bounds.
+
+        Evaluation gives each episode its own generator, so that an episode's actions do not depend
+        on the batch it ran in; the whole batch is still one forward pass.
+        """
+        self.set_training_mode(False)
+        with th.no_grad():
+            tensor, _ = self.obs_to_tensor(observation)
+            stacked, subtask = self.route(tensor)
+            mean, log_std = self.actor.distribution(stacked)
+            rows = th.arange(len(subtask), device=mean.device)
+            mean, log_std = mean[subtask, rows], log_std[subtask, rows]
+            noise = th.stack([standard_normal(mean.shape[1:], mean, generator) for generator in generators])
+            actions = th.tanh(mean + log_std.exp() * noise).cpu().numpy()
+        return self.unscale_action(actions)
 
     def _vectorized_batch(self, observation: Any) -> tuple[np.ndarray, np.ndarray] | None:
         """``(observations, subtasks)`` of a valid vectorized numpy batch, else ``None`` (SB3's path decides)."""

@@ -7,8 +7,11 @@ paper's hyperparameters per env id (read from the env table, :mod:`robust_option
 
 from __future__ import annotations
 
+import functools
 import importlib
-from collections.abc import Callable, Mapping
+import inspect
+import re
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -25,21 +28,125 @@ class AlgorithmSpec:
         name: the CLI name (lower case).
         description: one line for ``--help``.
         make: ``make(env, *, seed, verbose, **hyperparameters) -> model`` with SB3's API
-            (``learn``, ``save``, ``predict``, ``num_timesteps``).
-        load: ``load(path, env=None, **kwargs) -> model`` (kwargs as SB3's ``load``: ``force_reset``, ``device``).
+            (``learn``, ``save``, ``predict``, ``num_timesteps``); default: ``cls(policy, env, ...)``
+            (``cls(env, ...)`` without a ``policy``).
+        load: ``load(path, env=None, **kwargs) -> model`` (kwargs as SB3's ``load``: ``force_reset``,
+            ``device``); default: ``cls.load``.
         defaults: env id -> default hyperparameters for that env (``"*"``: any other env).
+        cls: the algorithm's class, or ``"module:Class"`` to import it on first use (so that listing
+            the algorithms imports none of them); it tells which hyperparameters ``make`` accepts.
+            Needed unless both ``make`` and ``load`` are given.
+        policy: the policy (an SB3 policy name or class) the default ``make`` passes first.
     """
 
     name: str
     description: str
-    make: Callable[..., Any]
-    load: Callable[..., Any]
+    make: Callable[..., Any] = None  # type: ignore[assignment]  # filled from cls in __post_init__
+    load: Callable[..., Any] = None  # type: ignore[assignment]
     defaults: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    cls: type | str | None = None
+    policy: Any = None
+
+    def __post_init__(self) -> None:
+        if self.cls is None and (self.make is None or self.load is None):
+            raise ValueError(
+                f"cls: algorithm {self.name!r} needs a class (or 'module:Class') unless make and load are given"
+            )
+        if isinstance(self.cls, str) and not re.fullmatch(r"[\w.]+:[\w.]+", self.cls):
+            raise ValueError(f"cls: {self.cls!r} is not 'module:Class'")
+        # The frozen dataclass's fields are set once here, as its own __init__ does.
+        if self.make is None:
+            object.__setattr__(self, "make", functools.partial(_make_from_class, self))
+        if self.load is None:
+            object.__setattr__(self, "load", functools.partial(_load_from_class, self))
 
     def hyperparameters(self, env_id: str | None, **overrides: Any) -> dict[str, Any]:
         """The defaults for ``env_id`` (or ``"*"``), updated with ``overrides``."""
         base = self.defaults.get(env_id or "", self.defaults.get("*", {}))
         return {**base, **overrides}
+
+    def algorithm_class(self) -> Any:
+        """The algorithm's class (a ``type``), imported now if ``cls`` names it; ``None`` if none was given."""
+        if isinstance(self.cls, str):
+            module, _, attribute = self.cls.partition(":")
+            found: Any = importlib.import_module(module)
+            for part in attribute.split("."):
+                found = getattr(found, part)
+            return found
+        return self.cls
+
+    def accepted_parameters(self) -> set[str] | None:
+        """The hyperparameter names ``make`` accepts, or ``None`` where that cannot be told.
+
+        Read from ``make``'s own signature, or, where it forwards ``**hyperparameters``, from the
+        class's constructors up the MRO while they forward ``**kwargs``; ``None`` for a class that
+        cannot be imported (the check cannot be done) or constructors that take any keyword.
+        """
+        names = _keywords(self.make)
+        if names is not None:
+            return names
+        accepted: set[str] = set()
+        for init in self._constructors():
+            found = _keywords(init, skip=_NOT_HYPERPARAMETERS)
+            if found is not None:
+                return accepted | found
+            accepted |= _keywords(init, skip=_NOT_HYPERPARAMETERS, partial=True) or set()
+        return None
+
+    def default_value(self, env_id: str | None, name: str) -> Any:
+        """What ``make`` gives ``name`` on ``env_id`` when it is not passed: the env's default, else the
+        constructor's; ``None`` where neither says."""
+        defaults = self.hyperparameters(env_id)
+        if name in defaults:
+            return defaults[name]
+        for init in self._constructors():
+            parameter = inspect.signature(init).parameters.get(name)
+            if parameter is not None and parameter.default is not inspect.Parameter.empty:
+                return parameter.default
+        return None
+
+    def _constructors(self) -> list[Callable[..., Any]]:
+        """The ``__init__`` methods of the class's MRO, nearest first; none if it cannot be imported."""
+        try:
+            cls = self.algorithm_class()
+        except ImportError:
+            return []
+        if not isinstance(cls, type):
+            return []
+        return [klass.__dict__["__init__"] for klass in cls.__mro__ if "__init__" in klass.__dict__]
+
+
+# Constructor arguments that are not hyperparameters: the run sets them.
+_NOT_HYPERPARAMETERS = ("self", "policy", "env", "seed", "verbose")
+
+
+def _keywords(function: Any, skip: Sequence[str] = ("seed", "verbose"), partial: bool = False) -> set[str] | None:
+    """Named keyword parameters of ``function`` but ``skip`` and private ones; ``None`` if it takes
+    ``**kwargs`` (unless ``partial``) or has no signature."""
+    try:
+        parameters = inspect.signature(function).parameters.values()
+    except (TypeError, ValueError):
+        return None
+    if any(p.kind is p.VAR_KEYWORD for p in parameters) and not partial:
+        return None
+    return {
+        p.name
+        for p in parameters
+        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in skip and not p.name.startswith("_")
+    }
+
+
+def _make_from_class(spec: AlgorithmSpec, env: Any, *, seed: int | None = None, verbose: int = 0, **kwargs: Any) -> Any:
+    cls = spec.algorithm_class()
+    assert cls is not None  # __post_init__ refuses a spec with neither
+    args = (spec.policy, env) if spec.policy is not None else (env,)
+    return cls(*args, seed=seed, verbose=verbose, **kwargs)
+
+
+def _load_from_class(spec: AlgorithmSpec, path: Any, env: Any = None, **kwargs: Any) -> Any:
+    cls = spec.algorithm_class()
+    assert cls is not None
+    return cls.load(path, env=env, **kwargs)
 
 
 ALGORITHMS: dict[str, AlgorithmSpec] = {}
@@ -87,25 +194,10 @@ register_algorithm(
         description="Stable-Baselines3 SAC with MultiInputPolicy (one network, subtask one-hot): baseline",
         make=_make_sac,
         load=_load_sac,
+        cls="stable_baselines3:SAC",
         defaults=EnvTable(lambda info: info.settings("sac"), extra={"*": dict(learning_starts=1_000)}),
     )
 )
-
-
-def _algorithm(module: str, cls_name: str, policy: str | None = None):
-    """``make`` and ``load`` of ``robust_options.algos.<module>.<cls_name>``, imported on first use."""
-
-    def cls() -> Any:
-        return getattr(importlib.import_module(f"robust_options.algos.{module}"), cls_name)
-
-    def make(env: Any, *, seed: int | None = None, verbose: int = 0, **kwargs: Any) -> Any:
-        args = (policy, env) if policy is not None else (env,)
-        return cls()(*args, seed=seed, verbose=verbose, **kwargs)
-
-    def load(path: str, env: Any = None, **kwargs: Any) -> Any:
-        return cls().load(path, env=env, **kwargs)
-
-    return make, load
 
 
 def _paper_defaults(module: str, table: str) -> dict[str, dict[str, Any]]:
@@ -166,8 +258,15 @@ for _name, _module, _cls, _policy, _table, _description in (
         "NAIVE baseline: per-subtask SAC, plain completion reward, hand-chosen start states, no D",
     ),
 ):
-    _make, _load = _algorithm(_module, _cls, _policy)
-    register_algorithm(AlgorithmSpec(_name, _description, _make, _load, defaults=_paper_defaults(_module, _table)))
+    register_algorithm(
+        AlgorithmSpec(
+            _name,
+            _description,
+            defaults=_paper_defaults(_module, _table),
+            cls=f"robust_options.algos.{_module}:{_cls}",
+            policy=_policy,
+        )
+    )
 
 
 # The game-solving baselines (algos/baselines): their per-env tables are already in their own terms.
@@ -189,7 +288,8 @@ for _name, _module, _cls, _table, _description in (
         "trained by REINFORCE on regret",
     ),
 ):
-    _make, _load = _algorithm(_module, _cls)
     _defaults = getattr(importlib.import_module(f"robust_options.algos.{_module}"), _table)
     _table_copy = {env_id: dict(values) for env_id, values in _defaults.items()}
-    register_algorithm(AlgorithmSpec(_name, _description, _make, _load, defaults=_table_copy))
+    register_algorithm(
+        AlgorithmSpec(_name, _description, defaults=_table_copy, cls=f"robust_options.algos.{_module}:{_cls}")
+    )

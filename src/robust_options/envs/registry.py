@@ -44,12 +44,14 @@ from robust_options.envs.core import get_multitask_env
 __all__ = [
     "BUILTIN_ENVS",
     "ENV_INFOS",
+    "SHORT_ENV_NAMES",
     "EnvInfo",
     "EnvTable",
     "MultiTaskTimeLimit",
     "get_env_info",
     "register_builtin_envs",
     "register_multitask_env",
+    "resolve_env_id",
 ]
 
 _ID_PATTERN = re.compile(r"^(?:[\w.-]+/)?[\w.:-]+-v\d+$")
@@ -204,6 +206,8 @@ class EnvTable(Mapping[str, Any]):
 
 
 ENV_INFOS: Mapping[str, EnvInfo] = EnvTable(lambda info: info)
+#: Short name (the CLI's ``rooms``, ``f110``...) -> env id, for every env registered with one.
+SHORT_ENV_NAMES: Mapping[str, str] = EnvTable(lambda info: info.id, key=lambda info: info.short_name)
 
 
 def get_env_info(env_id: str | None) -> EnvInfo | None:
@@ -211,6 +215,21 @@ def get_env_info(env_id: str | None) -> EnvInfo | None:
     if not env_id:
         return None
     return _REGISTRY.get(str(env_id).split(":")[-1])
+
+
+def resolve_env_id(name: str) -> str:
+    """A short name (``rooms``, ``f110``...) or a Gymnasium id registered anywhere -> the id.
+
+    The one place an env's name becomes its id (the CLI, run configs and experiment specs all ask
+    here); ``ValueError`` naming the short names if ``name`` is neither.
+    """
+    env_id = SHORT_ENV_NAMES.get(str(name).lower(), str(name))
+    if env_id not in gym.registry:
+        raise ValueError(
+            f"unknown environment {name!r}; use one of {', '.join(SHORT_ENV_NAMES)} or a registered id "
+            f"such as {', '.join(SHORT_ENV_NAMES.values())}"
+        )
+    return env_id
 
 
 def register_multitask_env(info: EnvInfo, *, replace: bool = False) -> EnvInfo:

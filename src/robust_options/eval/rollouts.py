@@ -12,10 +12,11 @@ its outcome does not depend on which slot ran it or on the batch size (for a pol
 
 Sampled actions (``deterministic=False``) too: each episode draws its action noise from its own
 torch generator, seeded from its reset seed (:func:`episode_generator`), so an episode's actions
-are the same whatever the batch size or slot. A :class:`~robust_options.algos.policies.MultiTaskPolicy`
-(or a model holding one, as ROSAC and AROSAC do) samples the whole batch in one pass with each
-row's noise from its episode's generator, drawn on the CPU, so the numbers are the same on every
-device; any other policy is called one row at a time under its episode's torch random state
+are the same whatever the batch size or slot. A policy with ``sample_with_generators(batch,
+generators)`` (or a model holding one as ``policy``: ROSAC's and AROSAC's
+:class:`~robust_options.algos.policies.MultiTaskPolicy`) samples the whole batch in one pass with
+each row's noise from its episode's generator, drawn on the CPU, so the numbers are the same on
+every device; any other policy is called one row at a time under its episode's torch random state
 (exact on the CPU; a policy on a GPU samples from the GPU's own generator).
 """
 
@@ -31,7 +32,6 @@ import numpy as np
 import torch as th
 
 from robust_options._validation import positive_int
-from robust_options.algos.policies import MultiTaskPolicy, standard_normal
 from robust_options.envs.core import Adversary, ExternalAdversary, MultiTaskEnv, get_multitask_env
 
 __all__ = [
@@ -230,18 +230,10 @@ def _rows(batch: Any, index: int) -> Any:
 
 def sampled_actions(policy: Any, batch: Any, generators: list[th.Generator]) -> np.ndarray:
     """Sampled actions for a batch of observations, row ``i``'s noise drawn from ``generators[i]``."""
-    multitask = policy if isinstance(policy, MultiTaskPolicy) else getattr(policy, "policy", None)
-    if isinstance(multitask, MultiTaskPolicy):
-        multitask.set_training_mode(False)
-        with th.no_grad():
-            observation, _ = multitask.obs_to_tensor(batch)
-            stacked, subtask = multitask.route(observation)
-            mean, log_std = multitask.actor.distribution(stacked)
-            rows = th.arange(len(subtask), device=mean.device)
-            mean, log_std = mean[subtask, rows], log_std[subtask, rows]
-            noise = th.stack([standard_normal(mean.shape[1:], mean, generator) for generator in generators])
-            actions = th.tanh(mean + log_std.exp() * noise).cpu().numpy()
-        return multitask.unscale_action(actions)
+    for holder in (policy, getattr(policy, "policy", None)):
+        sample = getattr(holder, "sample_with_generators", None)
+        if callable(sample):
+            return np.asarray(sample(batch, generators))
     chosen = []
     for index, generator in enumerate(generators):
         with th.random.fork_rng(devices=[]):

@@ -34,14 +34,13 @@ installed version does not have yet.
 
 from __future__ import annotations
 
-import inspect
 import re
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -49,6 +48,7 @@ else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
 from robust_options._validation import MAX_SEEDS, MAX_STEPS
+from robust_options.envs.registry import resolve_env_id
 
 __all__ = [
     "ADVERSARIES",
@@ -189,7 +189,7 @@ class ExperimentSpec:
                     f"{where}method {name!r}: unknown algorithm {method.algo!r}; registered are {sorted(algorithms)} "
                     f"(leave it out with --methods to run the others)"
                 )
-            accepted = constructor_parameters(algorithms[method.algo])
+            accepted = algorithms[method.algo].accepted_parameters()
             tables: list[tuple[str, Mapping[str, Any], Mapping[str, int | None]]] = [
                 ("hyperparameters", method.hyperparameters, method.hyperparameter_lines)
             ]
@@ -264,7 +264,7 @@ class _Reader:
     def line(self, key: tuple[str, ...] = ()) -> int | None:
         return _line_of(self.lines, self.where + key)
 
-    def fail(self, key: tuple[str, ...], message: str) -> None:
+    def fail(self, key: tuple[str, ...], message: str) -> NoReturn:
         raise SpecError(f"{_where(self.path, self.line(key))}{message}")
 
     def known(self, keys: Sequence[str]) -> None:
@@ -322,16 +322,10 @@ def _parse(data: dict[str, Any], lines: dict[tuple[str, ...], int], path: Path) 
             "(it names the sweep's folder, runs/reproduce-<name>)",
         )
     env = experiment.get("env", str, required=True)
-    env_id = _env_id(env)
-    if env_id is None:
-        from robust_options.cli import SHORT_ENV_NAMES
-
-        experiment.fail(
-            ("env",),
-            f"experiment.env: unknown environment {env!r}; use one of {', '.join(SHORT_ENV_NAMES)} or a registered "
-            f"Gymnasium id",
-        )
-    assert env_id is not None  # fail() raised otherwise
+    try:
+        env_id = resolve_env_id(env)
+    except ValueError as error:
+        experiment.fail(("env",), f"experiment.env: {error}")
     env_kwargs = experiment.get("env_kwargs", dict, {})
     seeds = experiment.integer("seeds", maximum=MAX_SEEDS, required=True)
     steps = experiment.integer("steps", maximum=MAX_STEPS, required=True)
@@ -413,66 +407,11 @@ def _parse(data: dict[str, Any], lines: dict[tuple[str, ...], int], path: Path) 
     )
 
 
-def _env_id(name: str) -> str | None:
-    import gymnasium as gym
-
-    import robust_options  # noqa: F401  (registers the envs)
-    from robust_options.cli import SHORT_ENV_NAMES
-
-    env_id = SHORT_ENV_NAMES.get(name.lower(), name)
-    return env_id if env_id in gym.registry else None
-
-
 def _registered_algorithms() -> dict[str, Any]:
     import robust_options.algos  # noqa: F401  (importing the package registers its algorithms)
     from robust_options.algos.registry import ALGORITHMS
 
     return dict(ALGORITHMS)
-
-
-def constructor_parameters(algorithm: Any) -> set[str] | None:
-    """The keyword names a registered algorithm's ``make`` accepts, or ``None`` where that cannot be told.
-
-    ``make`` usually forwards ``**hyperparameters`` to a class; the class is found through the
-    registry's closure (a zero-argument ``cls`` function) or an attribute ``cls``, and its
-    constructors are read up the MRO while they forward ``**kwargs``.
-    """
-    make = algorithm.make
-    names = _parameters(make)
-    if names is not None:
-        return names
-    cls = getattr(algorithm, "cls", None)
-    if cls is None:
-        nonlocals = inspect.getclosurevars(make).nonlocals
-        factory = nonlocals.get("cls")
-        try:
-            cls = factory() if callable(factory) and not isinstance(factory, type) else factory
-        except Exception:  # an algorithm whose module cannot be imported: the check cannot be done
-            return None
-    if not isinstance(cls, type):
-        return None
-    accepted: set[str] = set()
-    for klass in cls.__mro__:
-        init = klass.__dict__.get("__init__")
-        if init is None:
-            continue
-        found = _parameters(init, skip=("self", "policy", "env"))
-        if found is not None:
-            return accepted | found
-        accepted |= _parameters(init, skip=("self", "policy", "env"), partial=True) or set()
-    return None
-
-
-def _parameters(function: Any, skip: Sequence[str] = (), partial: bool = False) -> set[str] | None:
-    """Named keyword parameters of ``function``; ``None`` if it takes ``**kwargs`` (unless ``partial``)."""
-    try:
-        parameters = inspect.signature(function).parameters.values()
-    except (TypeError, ValueError):
-        return None
-    names = {p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in skip}
-    if any(p.kind is p.VAR_KEYWORD for p in parameters) and not partial:
-        return None
-    return {name for name in names if not name.startswith("_")} - {"seed", "verbose"}
 
 
 # ---------------------------------------------------------------------------------- line numbers

@@ -110,38 +110,17 @@ def _scaled(value: int, scale: float) -> int:
     return max(1, round(scaled))
 
 
+def _registry_algorithm(algo: str) -> Any:
+    """The registry's :class:`~robust_options.algos.registry.AlgorithmSpec` of ``algo`` (imported here:
+    planning a sweep needs no torch until it looks an algorithm up)."""
+    from robust_options.algos.registry import get_algorithm
+
+    return get_algorithm(algo)
+
+
 def _registry_defaults(algo: str, env_id: str) -> dict[str, Any]:
     """The hyperparameters the registry gives ``algo`` on ``env_id`` (what ``run.json`` records beside the plan's)."""
-    from robust_options.algos.registry import get_algorithm
-    from robust_options.experiments.spec import _registered_algorithms
-
-    _registered_algorithms()
-    return get_algorithm(algo).hyperparameters(env_id)
-
-
-def _default_value(algo: str, env_id: str, name: str) -> Any:
-    """The value the registry (or, failing that, the constructor's signature) gives ``name``."""
-    import inspect
-
-    from robust_options.algos.registry import get_algorithm
-
-    defaults = _registry_defaults(algo, env_id)
-    algorithm = get_algorithm(algo)
-    if name in defaults:
-        return defaults[name]
-    nonlocals = inspect.getclosurevars(algorithm.make).nonlocals
-    factory = nonlocals.get("cls")
-    try:
-        cls = factory() if callable(factory) and not isinstance(factory, type) else None
-    except Exception:
-        return None
-    for klass in getattr(cls, "__mro__", ()):
-        init = klass.__dict__.get("__init__")
-        if init is not None:
-            parameter = inspect.signature(init).parameters.get(name)
-            if parameter is not None and parameter.default is not inspect.Parameter.empty:
-                return parameter.default
-    return None
+    return _registry_algorithm(algo).hyperparameters(env_id)
 
 
 def _hyperparameters(
@@ -152,7 +131,7 @@ def _hyperparameters(
         values.update(method.paper)
     if scale_step_hyperparameters and scale != 1.0:
         for name in spec.step_hyperparameters:
-            value = values.get(name, _default_value(method.algo, spec.env_id, name))
+            value = values.get(name, _registry_algorithm(method.algo).default_value(spec.env_id, name))
             if isinstance(value, int) and not isinstance(value, bool) and value > 0:
                 values[name] = _scaled(value, scale)
     return values
