@@ -170,6 +170,39 @@ def _blank(space: spaces.Space) -> np.ndarray:
     return np.zeros(space.shape, dtype=space.dtype)
 
 
+def _check_forms(observation_mode: str, adversary_action: str, env_kwargs: dict[str, Any]) -> None:
+    """Refuse an unknown or inconsistent observation mode / adversary action, and ``max_cycles``."""
+    if observation_mode not in OBSERVATION_MODES:
+        raise ValueError(f"observation_mode must be one of {OBSERVATION_MODES}, got {observation_mode!r}")
+    if adversary_action not in ADVERSARY_ACTIONS:
+        raise ValueError(f"adversary_action must be one of {ADVERSARY_ACTIONS}, got {adversary_action!r}")
+    if observation_mode == "classic" and adversary_action != "index":
+        raise ValueError(
+            "observation_mode='classic' gives the adversary PettingZoo's action_mask, which marks the moves "
+            "of a Discrete action: use adversary_action='index' (score actions need no mask: use 'flat')"
+        )
+    if "max_cycles" in env_kwargs:
+        raise TypeError(
+            "max_cycles: the game's turns are not cycles (the adversary moves only when a subtask "
+            "completes), so PettingZoo's max_cycles, and its max_cycles_test, do not apply; cap the "
+            "game by the env's steps instead: max_episode_steps=N (the options' steps, then both agents "
+            "are truncated)"
+        )
+
+
+def _game_env(env: gym.Env | str, render_mode: str | None, env_kwargs: dict[str, Any]) -> gym.Env:
+    """The multi-task env the game is played on: made from an id, or an instance checked against the arguments."""
+    if isinstance(env, str):
+        return gym.make(env, render_mode=render_mode, **env_kwargs)
+    if not isinstance(env, gym.Env):
+        raise TypeError(f"env must be a gymnasium.Env or an env id string, got {type(env).__name__}")
+    if env_kwargs:
+        raise TypeError(f"env_kwargs {sorted(env_kwargs)} are only accepted with an env id, not with an env instance")
+    if render_mode is not None and render_mode != env.render_mode:
+        raise ValueError(f"render_mode={render_mode!r} differs from the env instance's render_mode {env.render_mode!r}")
+    return env
+
+
 class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
     """The stagewise zero-sum game G of a multi-task env; see the module docstring.
 
@@ -200,38 +233,11 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
         **env_kwargs: Any,
     ) -> None:
         super().__init__()
-        if observation_mode not in OBSERVATION_MODES:
-            raise ValueError(f"observation_mode must be one of {OBSERVATION_MODES}, got {observation_mode!r}")
-        if adversary_action not in ADVERSARY_ACTIONS:
-            raise ValueError(f"adversary_action must be one of {ADVERSARY_ACTIONS}, got {adversary_action!r}")
-        if observation_mode == "classic" and adversary_action != "index":
-            raise ValueError(
-                "observation_mode='classic' gives the adversary PettingZoo's action_mask, which marks the moves "
-                "of a Discrete action: use adversary_action='index' (score actions need no mask: use 'flat')"
-            )
+        _check_forms(observation_mode, adversary_action, env_kwargs)
         self.adversary_action = adversary_action
         # PettingZoo's "action_mask" means a Discrete action sampled with it; scores take no mask.
         self._mask_key = "action_mask" if adversary_action == "index" else "allowed_subtasks"
-        if "max_cycles" in env_kwargs:
-            raise TypeError(
-                "max_cycles: the game's turns are not cycles (the adversary moves only when a subtask "
-                "completes), so PettingZoo's max_cycles, and its max_cycles_test, do not apply; cap the "
-                "game by the env's steps instead: max_episode_steps=N (the options' steps, then both agents "
-                "are truncated)"
-            )
-        if isinstance(env, str):
-            env = gym.make(env, render_mode=render_mode, **env_kwargs)
-        elif isinstance(env, gym.Env):
-            if env_kwargs:
-                raise TypeError(
-                    f"env_kwargs {sorted(env_kwargs)} are only accepted with an env id, not with an env instance"
-                )
-            if render_mode is not None and render_mode != env.render_mode:
-                raise ValueError(
-                    f"render_mode={render_mode!r} differs from the env instance's render_mode {env.render_mode!r}"
-                )
-        else:
-            raise TypeError(f"env must be a gymnasium.Env or an env id string, got {type(env).__name__}")
+        env = _game_env(env, render_mode, env_kwargs)
         multitask = get_multitask_env(env)
         if env.observation_space != multitask.observation_space:
             raise ValueError(
@@ -249,13 +255,31 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
             "is_parallelizable": False,
         }
         self.possible_agents = list(StagewiseGame.possible_agents)
-        k = multitask.num_subtasks
-        # The multi-task contract: a Dict observation space (asserted below).
-        candidates = candidate_observation_space(cast(spaces.Dict, multitask.observation_space)["observation"], k)
         self.observation_mode = observation_mode
-        # The Dict spaces of both agents; flat mode flattens them with Gymnasium's spaces.flatten.
+        self._build_spaces()
+
+        # Episode state; reset() fills it in.
+        self.agents: list[str] = []
+        self.rewards: dict[str, float] = {}
+        self._cumulative_rewards: dict[str, float] = {}
+        self.terminations: dict[str, bool] = {}
+        self.truncations: dict[str, bool] = {}
+        self.infos: dict[str, dict[str, Any]] = {}
+        self.agent_selection = OPTIONS
+        self._has_reset = False
+        self._options_observation: dict[str, Any] | None = None
+        # (completed subtask, int8 mask, candidate observations) while the adversary is to move.
+        self._adversary_turn: tuple[int, np.ndarray, np.ndarray] | None = None
+
+    def _build_spaces(self) -> None:
+        """Both agents' observation and action spaces, and the state space, in the game's observation mode."""
+        multitask = self._multitask
+        k = multitask.num_subtasks
+        # The multi-task contract: a Dict observation space.
         options_space = multitask.observation_space
-        assert isinstance(options_space, spaces.Dict)  # the multi-task contract
+        assert isinstance(options_space, spaces.Dict)
+        candidates = candidate_observation_space(cast(spaces.Dict, options_space)["observation"], k)
+        # The Dict spaces of both agents; flat mode flattens them with Gymnasium's spaces.flatten.
         self._dict_spaces: dict[str, spaces.Dict] = {
             OPTIONS: options_space,
             ADVERSARY: spaces.Dict(
@@ -266,9 +290,9 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
                 }
             ),
         }
-        if observation_mode == "flat":
+        if self.observation_mode == "flat":
             self.observation_spaces = {a: spaces.flatten_space(s) for a, s in self._dict_spaces.items()}
-        elif observation_mode == "classic":
+        elif self.observation_mode == "classic":
             # PettingZoo's classic games' form for the adversary: its view flattened, and its legal moves.
             self._adversary_view = spaces.Dict(
                 {key: space for key, space in self._dict_spaces[ADVERSARY].items() if key != self._mask_key}
@@ -289,22 +313,9 @@ class StagewiseGame(AECEnv[str, dict[str, Any], Any]):
         assert isinstance(state_space, spaces.Box)  # the parts are Box, Discrete and MultiDiscrete spaces
         self.state_space: spaces.Box = state_space
         adversary_space: spaces.Space = (
-            spaces.Discrete(k) if adversary_action == "index" else spaces.Box(-1.0, 1.0, (k,), np.float32)
+            spaces.Discrete(k) if self.adversary_action == "index" else spaces.Box(-1.0, 1.0, (k,), np.float32)
         )
-        self.action_spaces = {OPTIONS: env.action_space, ADVERSARY: adversary_space}
-
-        # Episode state; reset() fills it in.
-        self.agents: list[str] = []
-        self.rewards: dict[str, float] = {}
-        self._cumulative_rewards: dict[str, float] = {}
-        self.terminations: dict[str, bool] = {}
-        self.truncations: dict[str, bool] = {}
-        self.infos: dict[str, dict[str, Any]] = {}
-        self.agent_selection = OPTIONS
-        self._has_reset = False
-        self._options_observation: dict[str, Any] | None = None
-        # (completed subtask, int8 mask, candidate observations) while the adversary is to move.
-        self._adversary_turn: tuple[int, np.ndarray, np.ndarray] | None = None
+        self.action_spaces = {OPTIONS: self.env.action_space, ADVERSARY: adversary_space}
 
     # ---------------------------------------------------------------- structure
     @property

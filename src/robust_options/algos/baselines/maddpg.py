@@ -515,6 +515,21 @@ class MADDPG(GameAlgorithm):
         self.discrete_policy = discrete_policy
         self.agent_spaces = agent_spaces
         self.agents = [AgentSpec(name, *agent_spaces[name], discrete_policy) for name in agent_spaces]
+        self._build_networks()
+        self.episode_returns: list[dict[str, float]] = []
+        self._episode_over = True
+        # The multi-task structure behind predict() (saved, so a loaded model needs no env).
+        self.inner_space: Any = None
+        self.successors: Any = None
+        if isinstance(self.env, RobustOptionsParallelEnv):
+            self.inner_space, self.successors = self.env.inner_space, np.array(self.env.multitask.successors)
+        elif _saved is not None:
+            self.inner_space, self.successors = _saved.get("inner_space"), _saved.get("successors")
+        if self.is_robust_options and self.inner_space is None:
+            raise ValueError("env: agents named 'options' and 'adversary' must come from a RobustOptionsParallelEnv")
+
+    def _build_networks(self) -> None:
+        """Every agent's actor and centralised critic, their targets and optimisers, and the replay buffer."""
         critic_in = sum(a.observation_dim + a.action_dim for a in self.agents)
         self.actors = nn.ModuleDict({a.name: mlp(a.observation_dim, self.net_arch, a.output_dim) for a in self.agents})
         self.critics = nn.ModuleDict({a.name: mlp(critic_in, self.net_arch, 1) for a in self.agents})
@@ -532,17 +547,6 @@ class MADDPG(GameAlgorithm):
             self.agents,
             shared_observation=isinstance(self.env, RobustOptionsParallelEnv),
         )
-        self.episode_returns: list[dict[str, float]] = []
-        self._episode_over = True
-        # The multi-task structure behind predict() (saved, so a loaded model needs no env).
-        self.inner_space: Any = None
-        self.successors: Any = None
-        if isinstance(self.env, RobustOptionsParallelEnv):
-            self.inner_space, self.successors = self.env.inner_space, np.array(self.env.multitask.successors)
-        elif _saved is not None:
-            self.inner_space, self.successors = _saved.get("inner_space"), _saved.get("successors")
-        if self.is_robust_options and self.inner_space is None:
-            raise ValueError("env: agents named 'options' and 'adversary' must come from a RobustOptionsParallelEnv")
 
     # ------------------------------------------------------------------ acting
     def _observation_and_mask(self, agent: AgentSpec, observation: Any, info: Mapping[str, Any] | None):

@@ -399,6 +399,50 @@ def _flat_features(observation: Any, inner: spaces.Space) -> np.ndarray:
     return raw.reshape(*raw.shape[: raw.ndim - len(inner.shape or ())], -1).astype(np.float32)
 
 
+def _env_facts(env: Any, saved: Mapping[str, Any] | None) -> tuple[Any, Any, np.ndarray, tuple[str, ...], float]:
+    """Spaces, successors, subtask names and completion bonus: from the env, or from a saved model's record."""
+    if env is not None:
+        multitask = get_multitask_env(env)
+        return (
+            env.observation_space,
+            env.action_space,
+            np.array(multitask.successors),
+            tuple(multitask.subtasks),
+            float(multitask.completion_bonus),
+        )
+    if saved is not None:
+        return (
+            saved["observation_space"],
+            saved["action_space"],
+            np.asarray(saved["successors"], dtype=bool),
+            tuple(saved["subtasks"]),
+            float(saved["env_bonus"]),
+        )
+    raise ValueError("env: PAIRED needs a multi-task env (or, from load(), the saved spaces)")
+
+
+def _settings(given: Mapping[str, Any], env_id: str | None, env_bonus: float) -> dict[str, Any]:
+    """The hyperparameters: each given one, else the env's default, else the common one; checked."""
+    defaults = {**COMMON_HYPERPARAMETERS, **PAIRED_HYPERPARAMETERS.get(env_id or "", {})}
+    s: dict[str, Any] = {key: defaults[key] if value is None else value for key, value in given.items()}
+    if s["shaping_bonus"] is None:
+        s["shaping_bonus"] = env_bonus
+    if s["timeout_penalty"] is None:
+        s["timeout_penalty"] = s["shaping_bonus"]
+    for key in ("task_length", "n_steps", "batch_size", "n_epochs", "adversary_batch_size", "adversary_updates"):
+        s[key] = positive_int(s[key], key)
+    for key in ("learning_rate", "adversary_learning_rate", "max_grad_norm", "clip_range"):
+        s[key] = positive(s[key], key)
+    for key in ("vf_coef", "ent_coef", "policy_coef", "shaping_bonus", "timeout_penalty"):
+        s[key] = non_negative(s[key], key)
+    s["gamma"] = discount(s["gamma"], "gamma")
+    s["gae_lambda"] = probability(s["gae_lambda"], "gae_lambda")
+    for key in ("normalize_advantage", "state_dependent_std"):
+        s[key] = boolean(s[key], key)
+    s["net_arch"] = layer_sizes(s["net_arch"], "net_arch", allow_empty=False)
+    return s
+
+
 class PAIRED(GameAlgorithm):
     """PAIRED with per-subtask PPO agents and a logit-table adversary; see the module docstring.
 
@@ -456,22 +500,11 @@ class PAIRED(GameAlgorithm):
         self.env: Any = env
         spec = getattr(env, "spec", None)
         self.env_id = spec.id if spec is not None else (_saved or {}).get("env_id")
-        if env is not None:
-            multitask = get_multitask_env(env)
-            observation_space, action_space = env.observation_space, env.action_space
-            successors = np.array(multitask.successors)
-            subtasks = tuple(multitask.subtasks)
-            env_bonus = float(multitask.completion_bonus)
-        elif _saved is not None:
-            observation_space, action_space = _saved["observation_space"], _saved["action_space"]
-            successors = np.asarray(_saved["successors"], dtype=bool)
-            subtasks, env_bonus = tuple(_saved["subtasks"]), float(_saved["env_bonus"])
-        else:
-            raise ValueError("env: PAIRED needs a multi-task env (or, from load(), the saved spaces)")
+        observation_space, action_space, successors, subtasks, env_bonus = _env_facts(env, _saved)
         if not isinstance(action_space, spaces.Box):
             raise TypeError(f"env: PAIRED's Gaussian actors need a Box action space, got {action_space}")
         self.observation_space, self.action_space = observation_space, action_space
-        self.inner_space: Any = observation_space["observation"]  # type: ignore[index]
+        self.inner_space: Any = observation_space["observation"]
         self.successors, self.subtasks, self.env_bonus = successors, subtasks, env_bonus
         k = len(subtasks)
 
@@ -497,23 +530,7 @@ class PAIRED(GameAlgorithm):
             adversary_batch_size=adversary_batch_size,
             adversary_updates=adversary_updates,
         )
-        defaults = {**COMMON_HYPERPARAMETERS, **PAIRED_HYPERPARAMETERS.get(self.env_id or "", {})}
-        s: dict[str, Any] = {key: defaults[key] if value is None else value for key, value in given.items()}
-        if s["shaping_bonus"] is None:
-            s["shaping_bonus"] = env_bonus
-        if s["timeout_penalty"] is None:
-            s["timeout_penalty"] = s["shaping_bonus"]
-        for key in ("task_length", "n_steps", "batch_size", "n_epochs", "adversary_batch_size", "adversary_updates"):
-            s[key] = positive_int(s[key], key)
-        for key in ("learning_rate", "adversary_learning_rate", "max_grad_norm", "clip_range"):
-            s[key] = positive(s[key], key)
-        for key in ("vf_coef", "ent_coef", "policy_coef", "shaping_bonus", "timeout_penalty"):
-            s[key] = non_negative(s[key], key)
-        s["gamma"] = discount(s["gamma"], "gamma")
-        s["gae_lambda"] = probability(s["gae_lambda"], "gae_lambda")
-        for key in ("normalize_advantage", "state_dependent_std"):
-            s[key] = boolean(s[key], key)
-        s["net_arch"] = layer_sizes(s["net_arch"], "net_arch", allow_empty=False)
+        s = _settings(given, self.env_id, env_bonus)
         self.settings = s
         self.fixed_task = None if fixed_task is None else parse_task(fixed_task, subtasks, successors)
         if self.fixed_task is not None and len(self.fixed_task) != s["task_length"]:

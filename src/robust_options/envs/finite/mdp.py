@@ -130,6 +130,37 @@ def _stack_matrices(value: Any, name: str, count_name: str) -> tuple[np.ndarray 
 # --------------------------------------------------------------------------------------------
 
 
+def _subtask_names(subtask_names: Sequence[str] | None, num_subtasks: int) -> tuple[str, ...]:
+    """The subtasks' names: ``subtask_<i>`` by default, else ``subtask_names`` checked."""
+    if subtask_names is None:
+        return tuple(f"subtask_{i}" for i in range(num_subtasks))
+    if isinstance(subtask_names, str):
+        raise TypeError("subtask_names must be a sequence of strings, not a string")
+    names = tuple(subtask_names)
+    if len(names) != num_subtasks:
+        raise ValueError(f"subtask_names must name {num_subtasks} subtasks, got {len(names)}")
+    if not all(isinstance(n, str) and n for n in names):
+        raise TypeError("subtask_names must be non-empty strings")
+    if len(set(names)) != len(names):
+        raise ValueError(f"subtask_names must be distinct, got {names}")
+    return names
+
+
+def _successor_matrix(successors: Any, names: tuple[str, ...]) -> np.ndarray:
+    """The ``(K, K)`` allowed-successor matrix (all allowed by default); every subtask needs a successor."""
+    num_subtasks = len(names)
+    if successors is None:
+        allowed = np.ones((num_subtasks, num_subtasks), dtype=bool)
+    else:
+        allowed = _as_bool_array(successors, "successors", (num_subtasks, num_subtasks))
+    empty = np.flatnonzero(~allowed.any(axis=1))
+    if len(empty):
+        raise ValueError(
+            f"successors: subtask {names[empty[0]]!r} has no allowed successor (every row needs at least one True)"
+        )
+    return allowed
+
+
 class FiniteMultiTaskMDP:
     """A finite multi-task MDP ``(S, A, P, Sigma, R, F, T, gamma, eta, sigma_0)`` (paper, Section 2).
 
@@ -170,6 +201,42 @@ class FiniteMultiTaskMDP:
         successors: Any = None,
         subtask_names: Sequence[str] | None = None,
     ) -> None:
+        self._build_transitions(transitions)
+        num_states, num_actions = self.num_states, self.num_actions
+
+        reward_array = _as_float_array(rewards, "rewards")
+        if reward_array.ndim != 3 or reward_array.shape[1:] != (num_states, num_actions):
+            raise ValueError(f"rewards must have shape (K, {num_states}, {num_actions}), got {reward_array.shape}")
+        if not np.isfinite(reward_array).all():
+            raise ValueError("rewards must be finite")
+        num_subtasks = reward_array.shape[0]
+        if num_subtasks < 1:
+            raise ValueError("rewards must describe at least one subtask (K >= 1)")
+        self.num_subtasks = num_subtasks
+        self.rewards = reward_array
+        self.final = _as_bool_array(final, "final", (num_subtasks, num_states))
+
+        names = _subtask_names(subtask_names, num_subtasks)
+        self.subtask_names: tuple[str, ...] = names
+
+        self.gamma = discount(gamma, "gamma")
+        # Values are bounded by max |R| / (1 - gamma); the solvers add and subtract a few of them.
+        bound = float(np.abs(reward_array).max(initial=0.0)) / (1.0 - self.gamma)
+        if not bound <= _VALUE_LIMIT:
+            raise ValueError(
+                f"rewards: max |R| / (1 - gamma) = {bound:.3g} exceeds {_VALUE_LIMIT:.3g}, so values would overflow "
+                "float64 to inf or NaN; rescale the rewards"
+            )
+
+        self.successors = _successor_matrix(successors, names)
+
+        self._build_jumps(jumps)
+
+        self._build_start(initial_distribution, initial_subtask)
+        self._index_and_freeze()
+
+    def _build_transitions(self, transitions: Matrix | Sequence[Matrix]) -> None:
+        """Stack the transitions (``stacked_transitions``) and check that every row is a distribution."""
         if not _is_matrix_sequence(transitions) and not sp.issparse(transitions):
             # Dense (S, A, S): reorder to action-major so that both input forms stack alike.
             array = _as_float_array(transitions, "transitions")
@@ -194,54 +261,9 @@ class FiniteMultiTaskMDP:
             _check_rows(stacked, stacked.sum(axis=1), "transitions", describe)
         self.stacked_transitions: np.ndarray | sp.csr_matrix = stacked
 
-        reward_array = _as_float_array(rewards, "rewards")
-        if reward_array.ndim != 3 or reward_array.shape[1:] != (num_states, num_actions):
-            raise ValueError(f"rewards must have shape (K, {num_states}, {num_actions}), got {reward_array.shape}")
-        if not np.isfinite(reward_array).all():
-            raise ValueError("rewards must be finite")
-        num_subtasks = reward_array.shape[0]
-        if num_subtasks < 1:
-            raise ValueError("rewards must describe at least one subtask (K >= 1)")
-        self.num_subtasks = num_subtasks
-        self.rewards = reward_array
-        self.final = _as_bool_array(final, "final", (num_subtasks, num_states))
-
-        if subtask_names is None:
-            names = tuple(f"subtask_{i}" for i in range(num_subtasks))
-        else:
-            if isinstance(subtask_names, str):
-                raise TypeError("subtask_names must be a sequence of strings, not a string")
-            names = tuple(subtask_names)
-            if len(names) != num_subtasks:
-                raise ValueError(f"subtask_names must name {num_subtasks} subtasks, got {len(names)}")
-            if not all(isinstance(n, str) and n for n in names):
-                raise TypeError("subtask_names must be non-empty strings")
-            if len(set(names)) != len(names):
-                raise ValueError(f"subtask_names must be distinct, got {names}")
-        self.subtask_names: tuple[str, ...] = names
-
-        self.gamma = discount(gamma, "gamma")
-        # Values are bounded by max |R| / (1 - gamma); the solvers add and subtract a few of them.
-        bound = float(np.abs(reward_array).max(initial=0.0)) / (1.0 - self.gamma)
-        if not bound <= _VALUE_LIMIT:
-            raise ValueError(
-                f"rewards: max |R| / (1 - gamma) = {bound:.3g} exceeds {_VALUE_LIMIT:.3g}, so values would overflow "
-                "float64 to inf or NaN; rescale the rewards"
-            )
-
-        if successors is None:
-            allowed = np.ones((num_subtasks, num_subtasks), dtype=bool)
-        else:
-            allowed = _as_bool_array(successors, "successors", (num_subtasks, num_subtasks))
-        empty = np.flatnonzero(~allowed.any(axis=1))
-        if len(empty):
-            raise ValueError(
-                f"successors: subtask {names[empty[0]]!r} has no allowed successor (every row needs at least one True)"
-            )
-        self.successors = allowed
-
-        self._build_jumps(jumps)
-
+    def _build_start(self, initial_distribution: Any, initial_subtask: int | str) -> None:
+        """Check and keep the start distribution ``eta`` and the initial subtask (eta off its final set)."""
+        num_states, names = self.num_states, self.subtask_names
         eta = _as_float_array(initial_distribution, "initial_distribution")
         if eta.shape != (num_states,):
             raise ValueError(f"initial_distribution must have shape ({num_states},), got {eta.shape}")
@@ -255,6 +277,9 @@ class FiniteMultiTaskMDP:
                 f"subtask {names[self.initial_subtask]!r} (an episode must start outside F_sigma_0)"
             )
 
+    def _index_and_freeze(self) -> None:
+        """Index the final (subtask, state) pairs and make every array read-only."""
+        num_subtasks, num_states = self.num_subtasks, self.num_states
         # Final (subtask, state) pairs, in subtask-major order, and each pair's row of jump_matrix.
         self.final_index = np.full((num_subtasks, num_states), -1, dtype=np.int64)
         self.final_index[self.final_subtasks, self.final_states] = np.arange(len(self.final_states))
