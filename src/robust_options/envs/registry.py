@@ -452,6 +452,32 @@ BUILTIN_ENVS: tuple[EnvInfo, ...] = (
         },
         description="F1/10th car over a straight, turns, a hall with an obstacle (the authors' f110_obstacle_testing)",
     ),
+    EnvInfo(
+        id="RobustAntRooms-v0",
+        # Needs the mujoco extra; the string entry point keeps `import robust_options` free of mujoco.
+        entry_point="robust_options.envs.ant_rooms:AntRoomsEnv",
+        short_name="ant_rooms",
+        evaluation_task_length=5,  # the authors' test/ant_rooms/masac.py and cegrl.py: MAX_JUMPS = 5
+        max_episode_steps=3000,  # masac.py's episode length (its 500 steps per subtask are the env's default)
+        # The authors' SAC settings for Ant-Rooms (test/ant_rooms/masac.py, cegrl.py: hidden (256, 256),
+        # lr 3e-4, alpha 0.1, batch 256, start_steps 10,000, gamma 0.99, polyak 0.995); the SAC
+        # baseline's batch 3 x 256.
+        hyperparameters={
+            "rosac": dict(
+                learning_rate=3e-4, ent_coef=0.1, batch_size=256, learning_starts=10_000, net_arch=[256, 256]
+            ),
+            "sac": dict(
+                learning_rate=3e-4,
+                ent_coef=0.1,
+                batch_size=768,
+                learning_starts=10_000,
+                tau=0.005,
+                gamma=0.99,
+                policy_kwargs=dict(net_arch=[256, 256]),
+            ),
+        },
+        description="MuJoCo Ant through rooms and doors, needs the mujoco extra (the authors' ant_rooms)",
+    ),
 )
 
 
