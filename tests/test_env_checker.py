@@ -3,6 +3,7 @@ and catches each broken rule on a small deliberately broken env."""
 
 from __future__ import annotations
 
+import importlib
 import warnings
 
 import gymnasium as gym
@@ -45,12 +46,23 @@ CONTROLLERS = {
     "RobustF110Turn-v0": _f110_policy,
     "RobustF110ObstacleTesting-v0": lambda env: lambda obs: hall_action(env.unwrapped.state, int(obs["subtask"])),
     "RobustGridRooms-v0": lambda env: None,
+    # Random torques complete nothing on Ant-Rooms: its completing moves check every subtask's completion.
+    "RobustAntRooms-v0": lambda env: None,
 }
+
+
+def _importable(env_id: str) -> str:
+    """Skip where the env's module needs an optional extra that is not installed (Ant-Rooms: mujoco)."""
+    try:
+        importlib.import_module(str(ENV_IDS[env_id]).split(":")[0])
+    except ImportError as error:
+        pytest.skip(f"{env_id} needs an optional dependency: {error}")
+    return env_id
 
 
 @pytest.mark.parametrize("env_id", sorted(ENV_IDS))
 def test_every_registered_env_passes_the_checker(env_id):
-    env = gym.make(env_id)
+    env = gym.make(_importable(env_id))
     policy = CONTROLLERS[env_id](env)
     assert check_multitask_env(env, policy, steps=400) > 0
     # Random actions too (crashes and truncations on the continuous envs).
@@ -339,7 +351,7 @@ def test_completing_moves_catch_a_broken_completion_without_a_policy(env_class, 
 @pytest.mark.parametrize("env_id", sorted(ENV_IDS))
 def test_every_registered_env_names_completing_moves_that_complete(env_id):
     # The grid world's moves slip sideways (slip 0.1): no single move completes for certain there.
-    env = gym.make(env_id, **({"slip": 0.0} if env_id == "RobustGridRooms-v0" else {}))
+    env = gym.make(_importable(env_id), **({"slip": 0.0} if env_id == "RobustGridRooms-v0" else {}))
     multitask = env.unwrapped
     named = [len(multitask.completing_moves(k)) for k in range(multitask.num_subtasks)]
     assert min(named) >= 1, f"{env_id} names no completing move for some subtask: {named}"

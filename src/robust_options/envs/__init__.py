@@ -30,8 +30,9 @@ from robust_options.envs.registry import (
 )
 from robust_options.envs.rooms import RoomsEnv
 
-# Imported on first use: the F1/10th and finite modules compile numba kernels or need scipy.
+# Imported on first use: the F1/10th and finite modules compile numba kernels or need scipy, Ant-Rooms mujoco.
 _LAZY_EXPORTS = {
+    "AntRoomsEnv": "ant_rooms",  # needs the mujoco extra
     "F110BlockedEnv": "f110",
     "F110Env": "f110",
     "F110ObstacleTestingEnv": "f110",

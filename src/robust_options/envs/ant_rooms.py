@@ -9,7 +9,7 @@ authors' ``ant.xml``: the same boxes, written here once as data that the rules a
 
 Geometry (metres, the room's frame; the floor is Gymnasium's 40 m plane):
 
-* The room's interior is ``[-5, 5]^2``; its walls are 2 thick (from 5 to 7 on each side) and 10 high,
+* The room's interior is ``[-5, 5]^2``; its walls are 2 thick (from 5 to 7 on each side) and 5 high,
   and run out to 10 along each side. Each wall has a door of width 4 in its middle (``|x| < 2`` in the
   bottom and top walls, ``|y| < 2`` in the left and right ones). The ant collides with the walls.
 * The ant enters through the bottom door: its torso starts at ``(0, -6)`` (Ant-v5's start pose
@@ -87,10 +87,15 @@ import os
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-import gymnasium.envs.mujoco as gymnasium_mujoco
-import mujoco
 import numpy as np
 from gymnasium import spaces
+
+try:  # before Gymnasium's MuJoCo envs, whose import raises an error that is not an ImportError
+    import mujoco
+except ImportError as error:
+    raise ImportError("RobustAntRooms-v0 needs the mujoco extra: pip install 'robust-options[mujoco]'") from error
+
+import gymnasium.envs.mujoco as gymnasium_mujoco
 from gymnasium.envs.mujoco.ant_v5 import AntEnv
 
 from robust_options._validation import positive_int
@@ -273,19 +278,17 @@ def jump_pose(qpos: np.ndarray, qvel: np.ndarray, completed: int) -> tuple[np.nd
 
 
 def build_ant_rooms_model() -> mujoco.MjModel:
-    """Gymnasium's ``ant.xml`` with the room's walls (:func:`wall_boxes`) added to the world body."""
+    """Gymnasium's ``ant.xml`` with the room's walls (:func:`wall_boxes`, 5 m tall) added to the world body."""
     spec = mujoco.MjSpec.from_file(_GYMNASIUM_ANT_XML)
     for i, (x0, x1, y0, y1) in enumerate(wall_boxes()):
-        spec.worldbody.add_geom(
-            name=f"wall_{i}",
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            pos=[(x0 + x1) / 2, (y0 + y1) / 2, 0.0],
-            size=[(x1 - x0) / 2, (y1 - y0) / 2, WALL_HEIGHT],
-            contype=1,
-            conaffinity=1,
-            condim=3,
-            rgba=[0.8, 0.9, 0.8, 1.0],
-        )
+        # Attributes set one by one: add_geom's keyword arguments came after MjSpec itself (MuJoCo 3.2).
+        geom = spec.worldbody.add_geom()
+        geom.name = f"wall_{i}"
+        geom.type = mujoco.mjtGeom.mjGEOM_BOX
+        geom.pos = [(x0 + x1) / 2, (y0 + y1) / 2, 0.0]
+        geom.size = [(x1 - x0) / 2, (y1 - y0) / 2, WALL_HEIGHT]
+        geom.contype, geom.conaffinity, geom.condim = 1, 1, 3
+        geom.rgba = [0.8, 0.9, 0.8, 1.0]
     return spec.compile()
 
 
