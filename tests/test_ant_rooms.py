@@ -3,6 +3,7 @@ states; the checkers; seeding; frames; bad input; evaluation; the authors' rules
 
 from __future__ import annotations
 
+import copy
 import math
 import re
 import subprocess
@@ -286,6 +287,23 @@ def test_checkers_pass_and_seeding_is_deterministic():
     for action in actions:
         np.testing.assert_array_equal(first.step(action)[0]["observation"], second.step(action)[0]["observation"])
     assert not np.array_equal(first.reset(seed=5)[0]["observation"], second.reset(seed=4)[0]["observation"])
+
+
+def test_a_step_is_a_function_of_the_state_and_the_action():
+    env = AntRoomsEnv()
+    env.reset(seed=2)
+    for _ in range(5):
+        env.step(np.full(8, 0.3))
+    copied = copy.deepcopy(env)
+    # A fresh env started from the same state steps alike too (no simulator history is carried).
+    fresh = AntRoomsEnv()
+    start(fresh, env.current_subtask, env.state[: NQ + NV])
+    for action in np.random.default_rng(3).uniform(-1.0, 1.0, (15, 8)):
+        expected = env.step(action)[:2]
+        for other in (copied, fresh):
+            observation, reward = other.step(action)[:2]
+            np.testing.assert_array_equal(observation["observation"], expected[0]["observation"])
+            assert reward == expected[1]
 
 
 def test_start_states_are_the_authors_reset():

@@ -48,7 +48,10 @@ clipped contact forces (13 x 6) that the observation and the contact cost read; 
 the state as float32 (from ``qpos[2]`` on without the position). ``reset(options={"initial_state":
 ...})`` takes a state, ``qpos`` and ``qvel`` concatenated (29 values) or a mapping with ``qpos`` and
 ``qvel`` (the contact forces are then MuJoCo's for that state); it refuses states that are unsafe in
-the subtask, already in its final set, or with the torso inside a wall.
+the subtask, already in its final set, or with the torso inside a wall. Every step starts from
+MuJoCo's data reset and the state's ``qpos`` and ``qvel`` put in, so a step is a function of the state
+and the action alone (the solver's warm start is not carried from step to step), and a copied env
+steps as the original.
 
 Time limits: 500 steps per subtask (their ``time_limits``), 3000 per training episode (the
 ``max_ep_len`` of their ``masac.py``); ``gamma = 0.99``.
@@ -368,39 +371,32 @@ class AntRoomsEnv(MultiTaskEnv[np.ndarray]):
             adversary=adversary,
             render_mode=render_mode,
         )
-        # The state whose qpos/qvel the simulator holds now (stepping from it needs no reload).
-        self._held: np.ndarray | None = None
 
     # ---------------------------------------------------------------- the simulator
-    def _load(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        """Put ``(qpos, qvel)`` into a freshly reset simulator; the state with MuJoCo's contact forces for it.
+    def _put(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """Put ``(qpos, qvel)`` into a freshly reset simulator.
 
-        ``mj_resetData`` first, so that what follows a load (the solver's warm start included)
-        depends on the state alone.
+        ``mj_resetData`` first, so that a step depends on the state and the action alone (MuJoCo's
+        data also holds the solver's warm start and the time, which a copied or restored env would
+        otherwise carry differently).
         """
         data = self.ant.data
         mujoco.mj_resetData(self.ant.model, data)
         data.qpos[:] = qpos
         data.qvel[:] = qvel
-        mujoco.mj_forward(self.ant.model, data)
-        mujoco.mj_rnePostConstraint(self.ant.model, data)
-        state = self._read()
-        self._held = state
-        return state
+
+    def _load(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        """The state of ``(qpos, qvel)``, its contact forces MuJoCo's (``mj_forward``); the simulator holds it."""
+        self._put(qpos, qvel)
+        mujoco.mj_forward(self.ant.model, self.ant.data)
+        mujoco.mj_rnePostConstraint(self.ant.model, self.ant.data)
+        return self._read()
 
     def _read(self) -> np.ndarray:
         """The simulator's state: ``qpos``, ``qvel`` and the clipped contact forces, as one new array."""
         data = self.ant.data
         low, high = CONTACT_FORCE_RANGE
         return np.concatenate([data.qpos, data.qvel, np.clip(data.cfrc_ext[1:], low, high).ravel()])
-
-    def _hold(self, state: np.ndarray) -> None:
-        """Make the simulator hold ``state`` (reloaded unless it is the one it holds)."""
-        if self._held is not state:
-            qpos, qvel, _ = split_state(state)
-            self._load(qpos, qvel)
-            # The reload's own copy is the same state: keep the caller's object as the held one.
-            self._held = state
 
     # ---------------------------------------------------------------- hooks
     def _sample_initial_state(self, subtask: int) -> np.ndarray:
@@ -471,11 +467,11 @@ class AntRoomsEnv(MultiTaskEnv[np.ndarray]):
         return self._load(qpos, qvel)
 
     def _transition(self, state: np.ndarray, action: np.ndarray, subtask: int) -> tuple[np.ndarray, float, bool]:
-        self._hold(state)
+        qpos, qvel, _ = split_state(state)
+        self._put(qpos, qvel)
         action = np.asarray(action, dtype=np.float64)
-        self.ant.do_simulation(action, FRAME_SKIP)
+        self.ant.do_simulation(action, FRAME_SKIP)  # Gymnasium's Ant: mj_step, then mj_rnePostConstraint
         after = self._read()
-        self._held = after
         qpos, qvel, forces = split_state(after)
         alive = healthy(qpos, qvel)
         reward = progress_reward(state[:2], qpos[:2], subtask, action, forces, alive)
@@ -509,7 +505,7 @@ class AntRoomsEnv(MultiTaskEnv[np.ndarray]):
 
     def leg_segments(self, state: np.ndarray) -> np.ndarray:
         """The ant's legs seen from above: ``(4, 3, 2)``, each leg's hip, knee and foot ``(x, y)``."""
-        self._hold(state)
+        self._load(*split_state(state)[:2])
         data, model = self.ant.data, self.ant.model
         legs = []
         for first in (2, 5, 8, 11):  # each leg's three bodies: its root (at the torso), thigh, shin
