@@ -346,6 +346,35 @@ def test_frames_show_the_room_and_the_ant():
     assert np.all(np.linalg.norm(legs[:, 0] - env.state[:2], axis=-1) <= 0.29)
 
 
+_MUJOCO_FRAME = """
+import numpy as np
+from robust_options.envs.ant_rooms import AntRoomsEnv
+env = AntRoomsEnv(render_mode="rgb_array", renderer="mujoco", render_size=96)
+env.reset(seed=0)
+first = env.render()
+for _ in range(5):
+    env.step(np.ones(8))
+later = env.render()
+assert first.shape == (96, 96, 3) and first.dtype == np.uint8 and first.std() > 10, (first.shape, first.std())
+assert not np.array_equal(first, later)
+env.close()
+"""
+
+
+def test_mujoco_s_own_frames_where_opengl_is_there():
+    """``renderer="mujoco"`` under ``MUJOCO_GL=egl`` (in a subprocess: MuJoCo reads it when imported)."""
+    import os
+
+    environment = {**os.environ, "MUJOCO_GL": "egl"}
+    probe = "import mujoco; mujoco.Renderer(mujoco.MjModel.from_xml_string('<mujoco/>'), 8, 8)"
+    if subprocess.run([sys.executable, "-c", probe], env=environment, capture_output=True, timeout=120).returncode:
+        pytest.skip("no EGL context on this machine (the default top-down frames need none)")
+    done = subprocess.run(
+        [sys.executable, "-c", _MUJOCO_FRAME], env=environment, capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+
+
 # ----------------------------------------------------------------------------- bad input
 
 
@@ -371,6 +400,8 @@ def test_bad_arguments():
         AntRoomsEnv(observe_position="yes")
     with pytest.raises(ValueError, match="render_size"):
         AntRoomsEnv(render_size=4)
+    with pytest.raises(ValueError, match="renderer"):
+        AntRoomsEnv(renderer="opengl")
     with pytest.raises(ValueError, match="unknown subtask"):
         AntRoomsEnv(initial_subtask="up")
     with pytest.raises(ValueError, match="action"):

@@ -76,7 +76,8 @@ Differences from the authors' code, and why:
   memoryless option can tell where the doors are; ``False`` gives theirs.
 * Their training scripts add 50 (``masac.py``) or 25 (``cegrl.py``) to the completion reward beside
   the mode's 100 (``ValueBasedReward``'s bonus); here B is the env's 100.
-* Frames are drawn top-down with Pillow (no OpenGL: headless CI has none), not MuJoCo's renderer.
+* Frames are drawn top-down with Pillow by default (no OpenGL, which headless machines may lack);
+  ``renderer="mujoco"`` gives MuJoCo's 3-D frames (theirs) where an OpenGL context exists.
 
 Version History:
 
@@ -111,6 +112,7 @@ __all__ = [
     "DOOR_HALF_WIDTH",
     "DOOR_THICKNESS",
     "GOALS",
+    "RENDERERS",
     "ROOM_RADIUS",
     "STATE_SIZE",
     "AntRoomsEnv",
@@ -303,7 +305,20 @@ class _RoomsAnt(AntEnv):
 
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
         model = build_ant_rooms_model()
+        # As Gymnasium's MujocoEnv does: the offscreen buffer at least as large as the frames.
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
         return model, mujoco.MjData(model)
+
+
+# MuJoCo's own frames (renderer="mujoco"): the free camera looking down on the room from the bottom door's side.
+_MUJOCO_CAMERA: dict[str, Any] = {
+    "distance": 20.0,
+    "elevation": -60.0,
+    "azimuth": 90.0,
+    "lookat": np.array([0.0, -1.0, 0.0]),
+}
+RENDERERS = ("topdown", "mujoco")
 
 
 # --------------------------------------------------------------------------------------------
@@ -323,6 +338,9 @@ class AntRoomsEnv(MultiTaskEnv[np.ndarray]):
         adversary: who picks the next subtask (default uniform random).
         render_mode: ``"rgb_array"``, ``"human"`` or ``None``.
         render_size: frame width and height in pixels.
+        renderer: ``"topdown"`` (Pillow, no OpenGL: rooms, doors, final sets, the torso, its legs and
+            path) or ``"mujoco"`` (MuJoCo's 3-D frames through Gymnasium's ``MujocoRenderer``; needs
+            an OpenGL context, ``MUJOCO_GL=egl`` on a headless machine).
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array", "human"], "render_fps": 20}
@@ -337,6 +355,7 @@ class AntRoomsEnv(MultiTaskEnv[np.ndarray]):
         adversary: Adversary | None = None,
         render_mode: str | None = None,
         render_size: int = 400,
+        renderer: str = "topdown",
     ) -> None:
         if not isinstance(observe_position, (bool, np.bool_)):
             raise TypeError(f"observe_position must be a bool, got {type(observe_position).__name__}")
@@ -344,7 +363,14 @@ class AntRoomsEnv(MultiTaskEnv[np.ndarray]):
         self.render_size = positive_int(render_size, "render_size")
         if self.render_size < 8:
             raise ValueError(f"render_size must be at least 8 pixels, got {render_size}")
+        if renderer not in RENDERERS:
+            raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
+        self.renderer = renderer
         self.ant = _RoomsAnt(
+            render_mode="rgb_array" if renderer == "mujoco" else None,
+            width=self.render_size,
+            height=self.render_size,
+            default_camera_config=_MUJOCO_CAMERA,
             ctrl_cost_weight=CTRL_COST_WEIGHT,
             contact_cost_weight=CONTACT_COST_WEIGHT,
             healthy_reward=HEALTHY_REWARD,
@@ -518,6 +544,9 @@ class AntRoomsEnv(MultiTaskEnv[np.ndarray]):
 
     def _draw(self) -> np.ndarray:
         assert self.state is not None  # render() is called on a reset env
+        if self.renderer == "mujoco":
+            self._load(*split_state(self.state)[:2])
+            return np.asarray(self.ant.mujoco_renderer.render("rgb_array"), dtype=np.uint8).copy()
         half = OUTER_LINE + 1.0
         canvas = Canvas((-half, half, -half, half), size=self.render_size, background=_COLORS["outside"])
         canvas.fill_rect(-OUTER_LINE, -OUTER_LINE, OUTER_LINE, OUTER_LINE, _COLORS["floor"])
