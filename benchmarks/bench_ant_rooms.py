@@ -19,6 +19,7 @@ writes ``benchmarks/results/suite/ant_rooms/throughput.{json,md}``.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import subprocess
 import sys
@@ -141,9 +142,10 @@ def main(argv: list[str] | None = None) -> int:
 
     runs = [env_run(args.env_steps, args.seed + i) for i in range(args.repeats)]
     result: dict[str, Any] = {
-        "command": "OMP_NUM_THREADS=1 python benchmarks/bench_ant_rooms.py "
-        + " ".join(sys.argv[1:] if argv is None else argv),
-        "machine": machine(cpu=cpu_model()),
+        "command": " ".join(
+            ["OMP_NUM_THREADS=1 python benchmarks/bench_ant_rooms.py", *(sys.argv[1:] if argv is None else argv)]
+        ),
+        "machine": machine(cpu=cpu_model(), load_average_before=os.getloadavg()[0]),
         "mujoco": mujoco.__version__,
         "env_steps": args.env_steps,
         "warmup": args.warmup,
