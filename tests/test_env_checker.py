@@ -45,12 +45,24 @@ CONTROLLERS = {
     "RobustF110Turn-v0": _f110_policy,
     "RobustF110ObstacleTesting-v0": lambda env: lambda obs: hall_action(env.unwrapped.state, int(obs["subtask"])),
     "RobustGridRooms-v0": lambda env: None,
+    # random actions: the env names completing moves for every subtask
+    "RobustPickPlace-v0": lambda env: None,
 }
+
+# Envs that need an optional extra, and the modules it brings.
+EXTRAS = {"RobustPickPlace-v0": ("mujoco", "gymnasium_robotics")}
+
+
+def _make(env_id, **kwargs):
+    """``gym.make(env_id)``, skipping where the env's extra is not installed."""
+    for module in EXTRAS.get(env_id, ()):
+        pytest.importorskip(module, reason=f"{env_id} needs the mujoco extra (pip install robust-options[mujoco])")
+    return gym.make(env_id, **kwargs)
 
 
 @pytest.mark.parametrize("env_id", sorted(ENV_IDS))
 def test_every_registered_env_passes_the_checker(env_id):
-    env = gym.make(env_id)
+    env = _make(env_id)
     policy = CONTROLLERS[env_id](env)
     assert check_multitask_env(env, policy, steps=400) > 0
     # Random actions too (crashes and truncations on the continuous envs).
@@ -339,7 +351,7 @@ def test_completing_moves_catch_a_broken_completion_without_a_policy(env_class, 
 @pytest.mark.parametrize("env_id", sorted(ENV_IDS))
 def test_every_registered_env_names_completing_moves_that_complete(env_id):
     # The grid world's moves slip sideways (slip 0.1): no single move completes for certain there.
-    env = gym.make(env_id, **({"slip": 0.0} if env_id == "RobustGridRooms-v0" else {}))
+    env = _make(env_id, **({"slip": 0.0} if env_id == "RobustGridRooms-v0" else {}))
     multitask = env.unwrapped
     named = [len(multitask.completing_moves(k)) for k in range(multitask.num_subtasks)]
     assert min(named) >= 1, f"{env_id} names no completing move for some subtask: {named}"

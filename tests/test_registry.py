@@ -133,6 +133,7 @@ def test_the_views_read_the_table():
         "f110_blocked": "RobustF110Blocked-v0",
         "f110_turn": "RobustF110Turn-v0",
         "f110_obstacle_testing": "RobustF110ObstacleTesting-v0",
+        "pick_place": "RobustPickPlace-v0",
     }
     assert default_task_length("RobustF110-v0") == 25 and default_task_length("Unknown-v0") == 5
     rooms = get_env_info("robust_options:RobustRooms-v0")

@@ -452,6 +452,35 @@ BUILTIN_ENVS: tuple[EnvInfo, ...] = (
         },
         description="F1/10th car over a straight, turns, a hall with an obstacle (the authors' f110_obstacle_testing)",
     ),
+    EnvInfo(
+        id="RobustPickPlace-v0",
+        entry_point="robust_options.envs.pick_place:PickPlaceEnv",
+        short_name="pick_place",
+        evaluation_task_length=20,  # the authors' test/pick_place/cegrl.py: MAX_JUMPS = 20
+        max_episode_steps=400,  # 20 subtasks of 20 steps (cegrl.py's max_ep_len)
+        # The authors train pick_place per mode with SAC only (test/pick_place/cegrl.py: lr 1e-3,
+        # alpha 0.1, batch 256, gamma 0.95, 10,000 start steps, (1024, 1024, 1024) networks), never
+        # with ROSAC: these are those settings, the SAC baseline's batch 21 x 256.
+        hyperparameters={
+            "rosac": dict(
+                learning_rate=1e-3,
+                ent_coef=0.1,
+                batch_size=256,
+                learning_starts=10_000,
+                net_arch=[1024, 1024, 1024],
+            ),
+            "sac": dict(
+                learning_rate=1e-3,
+                ent_coef=0.1,
+                batch_size=5376,
+                learning_starts=10_000,
+                tau=0.005,
+                gamma=0.95,
+                policy_kwargs=dict(net_arch=[1024, 1024, 1024]),
+            ),
+        },
+        description="Fetch arm stacking three cubes: move, pick, place modes (the authors' pick_place; needs [mujoco])",
+    ),
 )
 
 
