@@ -105,6 +105,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import itertools
 import os
 from pathlib import Path
 from typing import Any
@@ -295,7 +296,8 @@ class PickPlaceState:
             np.array_equal(getattr(self, name), getattr(other, name)) for name in _ARRAY_FIELDS
         )
 
-    __hash__ = None  # type: ignore[assignment]  (mutable-free but array-valued: compared, not hashed)
+    # Array-valued: states are compared, never hashed.
+    __hash__ = None  # type: ignore[assignment]
 
     def achieved(self, cube: int) -> np.ndarray:
         """The achieved goal: arm, fingers, and ``cube``'s position (8,)."""
@@ -371,9 +373,9 @@ class PickPlaceEnv(MultiTaskEnv[PickPlaceState]):
         successors = np.zeros((k, k), dtype=bool)
         stride = len(MODE_TYPES)
         # One cube's modes in the order their transitions chain them.
-        chain = MODE_TYPES[:4] + ("MOVE_WITH_OBJ", "PLACE_OBJ_PT1", "PLACE_OBJ_PT2")
+        chain = (*MODE_TYPES[:4], "MOVE_WITH_OBJ", "PLACE_OBJ_PT1", "PLACE_OBJ_PT2")
         for i in range(self.num_objects):
-            for before, after in zip(chain, chain[1:]):
+            for before, after in itertools.pairwise(chain):
                 successors[i * stride + MODE_TYPES.index(before), i * stride + MODE_TYPES.index(after)] = True
             for j in range(self.num_objects):
                 successors[i * stride + MODE_TYPES.index("PLACE_OBJ_PT2"), j * stride] = True
