@@ -21,6 +21,7 @@ nav:
       - F1/10th Blocked: f110_blocked.md
       - F1/10th Turn: f110_turn.md
       - F1/10th Obstacle Testing: f110_obstacle_testing.md
+      - Fetch Pick and Place: pick_place.md
       - F1/10th: f110.md
       - Finite multi-task MDPs: finite.md
       - The stagewise game: game.md

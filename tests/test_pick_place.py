@@ -5,6 +5,7 @@ Needs the mujoco extra (``pip install robust-options[mujoco]``); skipped without
 
 from __future__ import annotations
 
+import itertools
 import os
 import warnings
 
@@ -18,12 +19,12 @@ pytest.importorskip(
     "gymnasium_robotics", reason="RobustPickPlace-v0 needs the mujoco extra (pip install robust-options[mujoco])"
 )
 
-import gymnasium as gym  # noqa: E402
-from gymnasium.utils.env_checker import check_env  # noqa: E402
+import gymnasium as gym
+from gymnasium.utils.env_checker import check_env
 
-import robust_options  # noqa: E402, F401  (registers the envs)
-from robust_options.envs.env_checker import check_multitask_env  # noqa: E402
-from robust_options.envs.pick_place import (  # noqa: E402
+import robust_options  # noqa: F401  (registers the envs)
+from robust_options.envs.env_checker import check_multitask_env
+from robust_options.envs.pick_place import (
     COMPLETION_BONUS,
     MODE_TYPES,
     OBJECT_LENGTH,
@@ -56,7 +57,7 @@ def test_subtasks_and_successors_are_the_authors_modes(env):
     index = env.subtasks.index
     chain = ["MOVE_WITHOUT_OBJ_1", "PICK_OBJ_PT1_1", "PICK_OBJ_PT2_1", "PICK_OBJ_PT3_1"]
     chain += ["MOVE_WITH_OBJ_1", "PLACE_OBJ_PT1_1", "PLACE_OBJ_PT2_1"]
-    for before, after in zip(chain, chain[1:]):
+    for before, after in itertools.pairwise(chain):
         assert np.flatnonzero(env.successors[index(before)]).tolist() == [index(after)]
     # After a placement the adversary picks any cube.
     assert np.flatnonzero(env.successors[index("PLACE_OBJ_PT2_1")]).tolist() == [0, 7, 14]

@@ -121,7 +121,13 @@ if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
     # Headless: MuJoCo's default (glfw) needs a display; EGL renders without one.
     os.environ["MUJOCO_GL"] = "egl"
 
-import mujoco  # after MUJOCO_GL: mujoco reads it when imported
+try:
+    import mujoco  # after MUJOCO_GL: mujoco reads it when imported
+except ModuleNotFoundError as error:  # the optional extra
+    raise ModuleNotFoundError(
+        "RobustPickPlace-v0 needs MuJoCo and Gymnasium-Robotics' Fetch model: pip install robust-options[mujoco]",
+        name=error.name,
+    ) from error
 
 __all__ = [
     "COMPLETION_BONUS",
