@@ -1,12 +1,16 @@
 """Throughput of RobustPickPlace-v0 on one CPU core: raw env steps per second and ROSAC's training steps per second.
 
 * env: random actions (episodes restart on a crash or a time limit), every reset included;
-* ROSAC: ``ROSAC("MultiTaskPolicy", "RobustPickPlace-v0")`` with the registry's settings (the authors'
-  SAC settings, ``(1024, 1024, 1024)`` networks, batch 256 per subtask, 21 subtasks) unless
-  ``--net-arch`` / ``--batch-size`` say otherwise; ``--warmup`` random steps, then ``--train-steps``
-  steps with a gradient step each, timed; ``torch.set_num_threads(1)``.
+* ROSAC, two settings, ``torch.set_num_threads(1)``, each ``--warmup`` random steps and then steps
+  with a gradient step each, timed:
 
-    OMP_NUM_THREADS=1 python benchmarks/bench_pick_place.py --warmup 1000 --train-steps 3000
+  - ``registry``: ``ROSAC("MultiTaskPolicy", "RobustPickPlace-v0")`` as registered (the authors' SAC
+    settings: ``(1024, 1024, 1024)`` networks, batch 256 per subtask, 21 subtasks), for
+    ``--registry-steps`` steps (a few: one step takes tens of seconds on one core);
+  - ``small``: ``--net-arch`` and ``--batch-size`` (default ``(256, 256)``, 64 per subtask), for
+    ``--train-steps`` steps.
+
+    OMP_NUM_THREADS=1 python benchmarks/bench_pick_place.py --warmup 1000 --train-steps 3000 --registry-steps 3
 
 writes ``benchmarks/results/suite/pick_place/throughput.{json,md}``.
 """
@@ -19,7 +23,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch as th
 
 import robust_options  # noqa: F401  (registers the envs)
@@ -66,9 +69,9 @@ def rosac_steps_per_second(warmup: int, train_steps: int, overrides: dict[str, A
         "train_steps": train_steps,
         "train_seconds": elapsed,
         "steps_per_second": train_steps / elapsed,
-        "net_arch": list(model.policy_kwargs.get("net_arch", [])) or overrides.get("policy_kwargs", {}).get("net_arch"),
+        "net_arch": model.policy_kwargs.get("net_arch"),
         "batch_size": model.batch_size,
-        "overrides": {key: value for key, value in overrides.items()},
+        "overrides": overrides,
     }
 
 
@@ -78,44 +81,48 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--env-steps", type=int, default=3000)
     parser.add_argument("--warmup", type=int, default=1000)
     parser.add_argument("--train-steps", type=int, default=3000)
-    parser.add_argument("--net-arch", type=int, nargs="+", default=None, help="hidden sizes (default: the registry's)")
-    parser.add_argument("--batch-size", type=int, default=None, help="per subtask (default: the registry's)")
+    parser.add_argument("--registry-steps", type=int, default=3)
+    parser.add_argument("--net-arch", type=int, nargs="+", default=[256, 256], help="the small setting's hidden sizes")
+    parser.add_argument("--batch-size", type=int, default=64, help="the small setting's batch per subtask")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
-    for name in ("env_steps", "warmup", "train_steps"):
+    for name in ("env_steps", "warmup", "train_steps", "registry_steps", "batch_size"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be positive")
     th.set_num_threads(1)
-    overrides: dict[str, Any] = {}
-    if args.net_arch is not None:
-        overrides["policy_kwargs"] = {"net_arch": args.net_arch}
-    if args.batch_size is not None:
-        overrides["batch_size"] = args.batch_size
     env = env_steps_per_second(args.env_steps)
-    rosac = rosac_steps_per_second(args.warmup, args.train_steps, overrides)
-    command = "OMP_NUM_THREADS=1 python benchmarks/bench_pick_place.py " + " ".join(argv or sys.argv[1:])
+    small = {"policy_kwargs": {"net_arch": args.net_arch}, "batch_size": args.batch_size}
+    rosac = {
+        "registry": rosac_steps_per_second(args.warmup, args.registry_steps, {}),
+        "small": rosac_steps_per_second(args.warmup, args.train_steps, small),
+    }
+    command = "OMP_NUM_THREADS=1 python benchmarks/bench_pick_place.py " + " ".join(
+        sys.argv[1:] if argv is None else argv
+    )
     report = {"env": env, "rosac": rosac, "machine": machine(torch_threads=th.get_num_threads()), "command": command}
     info = report["machine"]
-    text = "\n".join(
-        [
-            "# RobustPickPlace-v0 throughput (one CPU core)",
-            "",
-            f"    {command}",
-            "",
-            f"Machine: {info['processor']}, {info['cpus']} CPUs, torch {info['torch']}, 1 torch thread.",
-            "",
-            "| what | steps | seconds | steps/s |",
-            "|---|---:|---:|---:|",
-            f"| env, random actions (resets included) | {env['steps']} | {env['seconds']:.1f} | "
-            f"{env['steps_per_second']:.0f} |",
-            f"| ROSAC training (after {rosac['warmup_steps']} warm-up steps; net {rosac['net_arch']}, batch "
-            f"{rosac['batch_size']} per subtask) | {rosac['train_steps']} | {rosac['train_seconds']:.1f} | "
-            f"{rosac['steps_per_second']:.2f} |",
-        ]
-    )
+    lines = [
+        "# RobustPickPlace-v0 throughput (one CPU core)",
+        "",
+        f"    {command}",
+        "",
+        f"Machine: {info['processor']}, {info['cpus']} CPUs (shared with other runs), torch {info['torch']}, "
+        "1 torch thread.",
+        "",
+        "| what | steps | seconds | steps/s |",
+        "|---|---:|---:|---:|",
+        f"| env, random actions (resets included) | {env['steps']} | {env['seconds']:.1f} | "
+        f"{env['steps_per_second']:.0f} |",
+    ]
+    for name, result in rosac.items():
+        lines.append(
+            f"| ROSAC, {name} settings (net {result['net_arch']}, batch {result['batch_size']} per subtask; after "
+            f"{result['warmup_steps']} warm-up steps) | {result['train_steps']} | {result['train_seconds']:.1f} | "
+            f"{result['steps_per_second']:.3g} |"
+        )
+    text = "\n".join(lines)
     write_report(args.out, report, text)
     print(text)
-    print(np.round(rosac["warmup_seconds"], 1), "s of warm-up")
 
 
 if __name__ == "__main__":

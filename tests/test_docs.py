@@ -136,7 +136,13 @@ PAGES = sorted(page for page in DOCS.glob("*.md") if _blocks(page))
 SLOW_PAGES = [page for page in PAGES if any(marker == "slow" for _, _, marker in _blocks(page))]
 
 
+# Pages whose blocks need an optional extra, and the modules it brings: skipped without them.
+EXTRA_PAGES = {"pick_place.md": ("mujoco", "gymnasium_robotics")}
+
+
 def _run_page(page: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, *, slow: bool) -> None:
+    for module in EXTRA_PAGES.get(page.name, ()):
+        pytest.importorskip(module, reason=f"{page.name} needs the mujoco extra (pip install robust-options[mujoco])")
     monkeypatch.chdir(tmp_path)
     import matplotlib
 

@@ -5,6 +5,7 @@ Needs the mujoco extra (``pip install robust-options[mujoco]``); skipped without
 
 from __future__ import annotations
 
+import ctypes.util
 import itertools
 import os
 import warnings
@@ -12,7 +13,7 @@ import warnings
 import numpy as np
 import pytest
 
-if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY") and ctypes.util.find_library("EGL"):
     os.environ["MUJOCO_GL"] = "egl"  # before mujoco's import, as the env module does: frames without a display
 pytest.importorskip("mujoco", reason="RobustPickPlace-v0 needs the mujoco extra (pip install robust-options[mujoco])")
 pytest.importorskip(

@@ -92,9 +92,9 @@ Differences from the authors' code, and why:
   ``PLACE_OBJ_PT2`` then asks the released cube to stay where it was released; both are kept as they
   are.
 
-Rendering: ``rgb_array`` frames from MuJoCo's renderer (``MUJOCO_GL=egl`` is chosen when no display is
-set and ``MUJOCO_GL`` is not), or, where no OpenGL context can be made, a top view drawn with the
-library's canvas.
+Rendering: ``rgb_array`` frames from MuJoCo's renderer (``MUJOCO_GL=egl``, else ``osmesa``, is chosen
+where the library is found, when no display is set and ``MUJOCO_GL`` is not), or, where no OpenGL
+context can be made, a top view drawn with the library's canvas.
 
 Version History:
 
@@ -103,6 +103,7 @@ Version History:
 
 from __future__ import annotations
 
+import ctypes.util
 import dataclasses
 import importlib.util
 import itertools
@@ -118,8 +119,12 @@ from robust_options.envs.core import Adversary, MultiTaskEnv
 from robust_options.envs.rendering import Canvas
 
 if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-    # Headless: MuJoCo's default (glfw) needs a display; EGL renders without one.
-    os.environ["MUJOCO_GL"] = "egl"
+    # Headless: MuJoCo's default (glfw) needs a display; EGL, else OSMesa, renders without one. Only a
+    # library that is there is named: mujoco fails to import with one that is not.
+    for backend, library in (("egl", "EGL"), ("osmesa", "OSMesa")):
+        if ctypes.util.find_library(library):
+            os.environ["MUJOCO_GL"] = backend
+            break
 
 try:
     import mujoco  # after MUJOCO_GL: mujoco reads it when imported
@@ -139,7 +144,9 @@ __all__ = [
     "PickPlaceState",
     "dense_reward",
     "fetch_assets",
+    "mode_of",
     "subtask_goal",
+    "top_of_tower",
     "tower_is_safe",
 ]
 
