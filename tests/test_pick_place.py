@@ -32,6 +32,7 @@ from robust_options.envs.pick_place import (
     TABLE_HEIGHT,
     PickPlaceEnv,
 )
+from robust_options.eval import evaluate
 
 OPEN = (OBJECT_LENGTH, OBJECT_LENGTH)
 HELD = (OBJECT_LENGTH / 2, OBJECT_LENGTH / 2)
@@ -189,6 +190,23 @@ def test_frames_have_the_right_shape():
     top = env._top_view()  # the fallback without OpenGL
     assert top.shape == (120, 160, 3) and top.dtype == np.uint8 and top.std() > 0
     env.close()
+
+
+class StillPolicy:
+    """Holds the arm still: it completes nothing from the env's starts (their cube is never on the tower)."""
+
+    def predict(self, observation, deterministic=True):
+        return np.zeros((len(observation["subtask"]), 4), dtype=np.float32), None
+
+
+def test_the_search_adversaries_evaluate_on_it():
+    kwargs = dict(n_episodes=1, seed=0, progress_bar=False)
+    exhaustive = evaluate(StillPolicy(), "RobustPickPlace-v0", "exhaustive", length=1, **kwargs)
+    assert exhaustive.success_rate == 0.0 and len(exhaustive.task_success_rates) == 21
+    mcts = evaluate(
+        StillPolicy(), "RobustPickPlace-v0", "mcts", length=2, adversary_kwargs={"n_simulations": 4}, **kwargs
+    )
+    assert mcts.success_rate == 0.0 and mcts.failures_by_kind["timeout"] >= 1 and mcts.worst_task is not None
 
 
 def test_bad_arguments_name_themselves(env):
