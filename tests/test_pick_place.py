@@ -218,6 +218,8 @@ def test_bad_arguments_name_themselves(env):
         env.hand_set_state(0, [1.0, 2.0], OPEN, table(env, (1.3, 0.7)))
     with pytest.raises(ValueError, match="tower"):
         env.hand_set_state(0, [1.3, 0.7, 0.6], OPEN, table(env, (1.3, 0.7)), tower=(5,))
+    with pytest.raises(ValueError, match="subtask"):
+        env.hand_set_state("PICK_OBJ_PT9_0", [1.3, 0.7, 0.6], OPEN, table(env, (1.3, 0.7)))
     with pytest.raises(ValueError, match="initial_state"):
         env.reset(options={"initial_state": [0.0, 1.0]})
 

@@ -115,7 +115,7 @@ import numpy as np
 from gymnasium import spaces
 
 from robust_options._validation import positive_int
-from robust_options.envs.core import Adversary, MultiTaskEnv
+from robust_options.envs.core import Adversary, MultiTaskEnv, parse_subtask
 from robust_options.envs.rendering import Canvas
 
 if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
@@ -613,9 +613,7 @@ class PickPlaceEnv(MultiTaskEnv[PickPlaceState]):
         ``tower`` names the cubes of the tower, ``tower_position`` its ``(x, y)`` (default: the first
         tower cube's, else the start's). The result passes ``reset(options={"initial_state": ...})``.
         """
-        index = self.subtasks.index(subtask) if isinstance(subtask, str) else int(subtask)
-        if not 0 <= index < self.num_subtasks:
-            raise ValueError(f"subtask must be a subtask name or an index below {self.num_subtasks}, got {subtask!r}")
+        index = parse_subtask(subtask, self.subtasks)
         arm = self._array(arm, "arm", (3,))
         fingers = self._array(fingers, "fingers", (2,))
         objects = self._array(objects, "objects", (self.num_objects, 3))
@@ -695,8 +693,7 @@ class PickPlaceEnv(MultiTaskEnv[PickPlaceState]):
 
     def is_final(self, state: PickPlaceState, subtask: int | str) -> bool:
         """Whether ``state`` lies in the final set of ``subtask`` (cube in the tower, or the goal reached)."""
-        index = self.subtasks.index(subtask) if isinstance(subtask, str) else int(subtask)
-        return self._is_complete(state, index)
+        return self._is_complete(state, parse_subtask(subtask, self.subtasks))
 
     def _jump(self, state: PickPlaceState, completed: int, next_subtask: int) -> PickPlaceState:
         mode, cube = mode_of(completed)
