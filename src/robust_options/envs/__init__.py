@@ -30,7 +30,7 @@ from robust_options.envs.registry import (
 )
 from robust_options.envs.rooms import RoomsEnv
 
-# Imported on first use: the F1/10th and finite modules compile numba kernels or need scipy, Ant-Rooms mujoco.
+# Imported on first use: the F1/10th and finite modules compile numba kernels or need scipy, the MuJoCo envs mujoco.
 _LAZY_EXPORTS = {
     "AntRoomsEnv": "ant_rooms",  # needs the mujoco extra
     "F110BlockedEnv": "f110",
@@ -44,6 +44,7 @@ _LAZY_EXPORTS = {
     "build_grid_rooms": "finite",
     "random_finite_mdp": "finite",
     "OptionsView": "game",
+    "PickPlaceEnv": "pick_place",  # needs the mujoco extra
     "SubtaskMDP": "wrappers",
     "TransformMultiTaskObservation": "wrappers",
 }
