@@ -65,7 +65,9 @@ def speedup(steps: int, repeats: int, worker_counts: list[int], n_rollouts: int)
     """Median wall time of one AROSAC iteration per worker count (interleaved rounds)."""
     load_before = _load()
     models = {
-        n: AROSAC(gym.make(ENV_ID), steps_per_iteration=steps, n_workers=n, n_rollouts=n_rollouts, seed=0)
+        n: AROSAC(
+            "MultiTaskPolicy", gym.make(ENV_ID), steps_per_iteration=steps, n_workers=n, n_rollouts=n_rollouts, seed=0
+        )
         for n in worker_counts
     }
     for n, model in models.items():  # warm-up: start the workers, pass SAC's random-action phase

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pickle
 import tempfile
 import warnings
+import zipfile
 
 import gymnasium as gym
 import numpy as np
@@ -58,7 +60,7 @@ def tiny(cls=AROSAC, env="RobustRooms-v0", **kwargs):
     if cls is NAIVE:
         del options["n_rollouts"]  # NAIVE takes none
     options.update(kwargs)
-    return cls(gym.make(env) if isinstance(env, str) else env, **options)
+    return cls("MultiTaskPolicy", gym.make(env) if isinstance(env, str) else env, **options)
 
 
 def state_of(model) -> dict[str, th.Tensor]:
@@ -237,7 +239,8 @@ def test_random_steps_act_at_random_while_training_from_learning_starts():
     # and the networks trained from step 50, not 200.
     assert not all(th.equal(early_weights[k], late_weights[k]) for k in early_weights)
     model = tiny(random_steps=250)
-    assert model.random_steps == 250 and model.trainer_config().random_steps == 250 and tiny().random_steps is None
+    assert model.config.random_steps == 250 and model.trainer_config().random_steps == 250
+    assert tiny().config.random_steps is None
     with pytest.raises(ValueError, match="random_steps must be a non-negative integer or None"):
         tiny(random_steps=-1)
 
@@ -270,12 +273,12 @@ def test_a_model_trained_in_bf16_saves_and_loads_with_identical_predictions(tmp_
         for model in models.values():
             model.learn(10**6, max_iterations=1)
     bf16 = models["bf16"]
-    assert bf16.precision == "bf16" and bf16.trainer_config().precision == "bf16"
+    assert bf16.config.precision == "bf16" and bf16.trainer_config().precision == "bf16"
     # The subtask SACs multiplied in bfloat16: the same seed gives other networks than float32.
     assert any(not th.equal(a, b) for a, b in zip(state_of(bf16).values(), state_of(models["fp32"]).values()))
     bf16.save(tmp_path / "model.zip")
     loaded = AROSAC.load(tmp_path / "model.zip", device="cpu")
-    assert loaded.precision == "bf16"
+    assert loaded.config.precision == "bf16"
     assert AROSAC.load(tmp_path / "model.zip", device="cpu", precision="fp32").trainer_config().precision == "fp32"
     with pytest.raises(ValueError, match="precision"):
         AROSAC.load(tmp_path / "model.zip", device="cpu", precision="half")
@@ -711,13 +714,13 @@ def test_registry_and_cli_train_arosac(tmp_path):
 
 
 def test_defaults_follow_the_paper():
-    rooms = AROSAC(gym.make("RobustRooms-v0"), backend="sequential", seed=0)
-    assert (rooms.learning_rate, rooms.ent_coef, rooms.batch_size) == (1e-2, 0.05, 100)
+    rooms = AROSAC("MultiTaskPolicy", gym.make("RobustRooms-v0"), backend="sequential", seed=0)
+    assert (rooms.learning_rate, rooms.config.ent_coef, rooms.config.batch_size) == (1e-2, 0.05, 100)
     assert rooms.policy_kwargs["net_arch"] == [64, 64]
-    assert (rooms.steps_per_iteration, rooms.n_rollouts, rooms.initial_state_mix) == (10_000, 100, 0.75)
-    assert rooms.tau == 0.005 and rooms.gamma == 0.99
+    assert (rooms.steps_per_iteration, rooms.n_rollouts, rooms.config.mix) == (10_000, 100, 0.75)
+    assert rooms.config.tau == 0.005 and rooms.config.gamma == 0.99
     assert isinstance(rooms.policy, MultiTaskPolicy)
-    naive = NAIVE(gym.make("RobustRooms-v0"), backend="sequential", seed=0)
+    naive = NAIVE("MultiTaskPolicy", gym.make("RobustRooms-v0"), backend="sequential", seed=0)
     assert naive.n_rollouts == 0 and naive.start_distribution == "naive"
 
 
@@ -748,9 +751,9 @@ def test_bad_arguments_are_refused():
         (dict(seed=-1), "seed"),
     ]:
         with pytest.raises(ValueError, match=match):
-            AROSAC(env, **kwargs)
+            AROSAC("MultiTaskPolicy", env, **kwargs)
     with pytest.raises(ValueError, match="multi-task env"):
-        AROSAC(gym.make("Pendulum-v1"))
+        AROSAC("MultiTaskPolicy", gym.make("Pendulum-v1"))
     with pytest.raises(ValueError, match="total_timesteps"):
         tiny().learn(0)
 
@@ -844,9 +847,6 @@ def test_the_tuned_entropy_coefficient_and_optimiser_states_survive(tmp_path, ho
             assert getattr(trainer.model, name) == states[k][name] > 0, name
     assert model.saves_all_training_state
     model.close()
-    # A model saved before the step counters were kept does not claim an exact resume.
-    model.training_states = [{key: v for key, v in state.items() if key != "num_timesteps"} for state in states]
-    assert not model.saves_all_training_state
 
 
 def test_callbacks_get_sb3_s_locals_logs_and_episode_buffer(tmp_path):
@@ -863,23 +863,77 @@ def test_callbacks_get_sb3_s_locals_logs_and_episode_buffer(tmp_path):
 def test_the_config_is_the_one_store_of_the_settings(tmp_path):
     model = AROSAC("MultiTaskPolicy", gym.make("RobustRooms-v0"), **{**TINY, "gamma": 0.95, "initial_state_mix": 0.5})
     config = model.config
-    assert (model.batch_size, model.gamma, model.initial_state_mix) == (config.batch_size, config.gamma, config.mix)
-    assert (model.batch_size, model.gamma, model.initial_state_mix) == (32, 0.95, 0.5)
+    assert (config.batch_size, config.gamma, config.mix) == (32, 0.95, 0.5)
     assert config.net_arch == model.policy_kwargs["net_arch"] == model._policy_spec().net_arch == [16, 16]
     assert model.trainer_config() == config  # a constant learning rate: the config as it is
-    with pytest.raises(AttributeError):
-        model.batch_size = 8  # read-only: the config is the store
+    # No attribute mirrors a setting: each is read from the config, on the class and on the model.
+    for name in arosac_module._CONFIG_ARGUMENTS:
+        assert not hasattr(AROSAC, name) and not hasattr(model, name), name
+    properties = {name for name, value in vars(AROSAC).items() if isinstance(value, property)}
+    assert properties == {"num_subtasks", "at_resumable_point", "replay_buffer"}
     model.save(tmp_path / "m.zip")
     assert AROSAC.load(tmp_path / "m.zip").config == config
-    # SB3's load(path, **kwargs) sets attributes; a setting given that way lands in the config.
-    loaded = AROSAC.load(tmp_path / "m.zip", batch_size=64, train_freq=[2, "step"])
-    assert loaded.batch_size == loaded.trainer_config().batch_size == 64 and loaded.train_freq == (2, "step")
+
+
+def test_load_keyword_settings_land_in_the_config_checked(tmp_path):
+    model = tiny(DAGGER, n_rollouts=0)
+    model.save(tmp_path / "m.zip")
+    # SB3's load(path, **kwargs) form: a setting given that way replaces the saved config's.
+    loaded = DAGGER.load(
+        tmp_path / "m.zip", batch_size=64, train_freq=[2, "step"], initial_state_mix=0.25, steps_per_iteration=7
+    )
+    assert (loaded.config.batch_size, loaded.config.train_freq, loaded.config.mix) == (64, (2, "step"), 0.25)
+    assert loaded.trainer_config().batch_size == 64 and loaded.steps_per_iteration == 7  # a plain attribute as SB3
+    assert dataclasses.replace(loaded.config, batch_size=32, train_freq=1, mix=0.75) == model.config
+    assert not {"batch_size", "train_freq", "initial_state_mix"} & set(vars(loaded))
+    assert DAGGER.load(tmp_path / "m.zip").config == model.config  # the file itself is unchanged
+    for kwargs, match in [
+        (dict(batch_size=0), "batch_size"),
+        (dict(initial_state_mix=1.5), "initial_state_mix"),
+        (dict(train_freq=(1, "close")), "train_freq"),
+        (dict(precision="half"), "precision"),
+        (dict(ent_coef="sometimes"), "ent_coef"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            DAGGER.load(tmp_path / "m.zip", **kwargs)
+    decaying = tiny(n_rollouts=0, ent_coef=0.1, ent_coef_decay=1e-3)
+    decaying.save(tmp_path / "decaying.zip")
+    with pytest.raises(ValueError, match="ent_coef_decay: a decay needs a fixed ent_coef"):
+        AROSAC.load(tmp_path / "decaying.zip", ent_coef="auto")
+
+
+def _rewrite_data(source, target, change) -> None:
+    """Copy the model zip ``source`` to ``target`` with its ``data`` JSON passed through ``change``."""
+    with zipfile.ZipFile(source) as archive:
+        entries = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(entries["data"])
+    change(data)
+    entries["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(target, "w") as archive:
+        for name, content in entries.items():
+            archive.writestr(name, content)
+
+
+@pytest.mark.parametrize("cls", [AROSAC, NAIVE])
+def test_load_refuses_a_file_of_another_format_naming_it_and_what_to_do(tmp_path, cls):
+    tiny(cls, n_rollouts=0).save(tmp_path / "m.zip")
+    with zipfile.ZipFile(tmp_path / "m.zip") as archive:
+        assert json.loads(archive.read("data"))["format_version"] == arosac_module.FORMAT_VERSION
+    assert cls.load(tmp_path / "m.zip").num_timesteps == 0  # the file as saved loads
+    _rewrite_data(tmp_path / "m.zip", tmp_path / "unversioned.zip", lambda data: data.pop("format_version"))
+    _rewrite_data(tmp_path / "m.zip", tmp_path / "other.zip", lambda data: data.update(format_version=99))
+    expected = f"reads format version {arosac_module.FORMAT_VERSION} only; retrain the model, or load it with"
+    with pytest.raises(ValueError, match=r"unversioned\.zip holds an? \w+ model with no format version") as refused:
+        cls.load(tmp_path / "unversioned.zip")
+    assert expected in str(refused.value)
+    with pytest.raises(ValueError, match=r"other\.zip holds an? \w+ model with file format version 99") as refused:
+        cls.load(tmp_path / "other.zip", batch_size=64)
+    assert expected in str(refused.value)
 
 
 def test_sb3_argument_forms():
     env = gym.make("RobustRooms-v0")
-    legacy, sb3 = AROSAC(env, **TINY), AROSAC("MultiTaskPolicy", env, **TINY)
-    assert legacy.policy_class is sb3.policy_class is MultiTaskPolicy
+    assert AROSAC("MultiTaskPolicy", env, **TINY).policy_class is MultiTaskPolicy
     assert AROSAC.__init__.__defaults__ is not None and "auto" in AROSAC.__init__.__defaults__
     scheduled = AROSAC("MultiTaskPolicy", env, **{**TINY, "learning_rate": lambda progress: 1e-3 * progress})
     assert scheduled.trainer_config().learning_rate == pytest.approx(1e-3)
@@ -889,6 +943,11 @@ def test_sb3_argument_forms():
     )
     with pytest.raises(TypeError, match="policy"):
         AROSAC("NotAPolicy", env)
+    # The env first, without a policy, is not SB3's order.
+    with pytest.raises(TypeError, match=r"policy must be .*SB3's order: AROSAC\('MultiTaskPolicy', env"):
+        AROSAC(env, env, **TINY)
+    with pytest.raises(TypeError, match="env"):
+        AROSAC(env, **TINY)
 
 
 # ---------------------------------------------------------------------------- the authors' conditions (issue 14)
@@ -955,7 +1014,7 @@ import sys, time
 import gymnasium as gym
 import robust_options
 from robust_options.algos import AROSAC
-model = AROSAC(gym.make("RobustRooms-v0"), backend="process", n_workers=2, seed=0, {options})
+model = AROSAC("MultiTaskPolicy", gym.make("RobustRooms-v0"), backend="process", n_workers=2, seed=0, {options})
 model.learn(10**6, max_iterations=1)
 print(" ".join(str(pid) for executor in model._backend.executors for pid in executor._processes), flush=True)
 time.sleep(600)

@@ -46,7 +46,7 @@ def test_rosac_and_arosac_refuse_the_same_out_of_range_hyperparameters_with_the_
     with pytest.raises(ValueError, match=message):
         rosac(**kwargs)
     with pytest.raises(ValueError, match=message):
-        AROSAC(rooms(), **kwargs)
+        AROSAC("MultiTaskPolicy", rooms(), **kwargs)
 
 
 def test_target_update_interval_zero_is_refused_when_built():
@@ -92,7 +92,7 @@ def saved(tmp_path_factory):
     torch.set_num_threads(1)
     rosac().save(root / "rosac.zip")
     rosac().save_replay_buffer(root / "rosac_buffer.pkl")
-    AROSAC(rooms(), steps_per_iteration=50, seed=0).save(root / "arosac.zip")
+    AROSAC("MultiTaskPolicy", rooms(), steps_per_iteration=50, seed=0).save(root / "arosac.zip")
     sac = SAC("MultiInputPolicy", rooms(), buffer_size=200, seed=0)
     sac.save(root / "sac.zip")
     sac.save_replay_buffer(root / "sac_buffer.pkl")

@@ -245,12 +245,13 @@ def target_entropy(value: Any, name: str = "target_entropy") -> Any:
     return number
 
 
-def check_saved_model(path: Any, class_name: str) -> None:
+def check_saved_model(path: Any, class_name: str, format_version: int | None = None) -> None:
     """Refuse a saved model file that is not a readable SB3 zip of ``class_name`` (``ValueError`` naming ``path``).
 
     robust-options models record their class in the zip's ``data`` (``robust_options_class``); a
     zip without that record was saved by another library (SB3's own ``SAC`` for instance) and is
-    accepted only as ``SAC``.
+    accepted only as ``SAC``. With ``format_version``, the file must record that version
+    (``format_version`` in ``data``): the class's saved attributes are read as that format has them.
     """
     import io
     import json
@@ -287,6 +288,14 @@ def check_saved_model(path: Any, class_name: str) -> None:
         saved = class_name if policy_module.startswith("robust_options") and class_name != "SAC" else "SAC"
     if saved != class_name:
         raise ValueError(f"path: {shown} holds a {saved} model, not a {class_name} one; load it with {saved}.load")
+    if format_version is not None and data.get("format_version") != format_version:
+        found = data.get("format_version")
+        found_text = "no format version (an earlier format)" if found is None else f"file format version {found!r}"
+        raise ValueError(
+            f"path: {shown} holds a {class_name} model with {found_text}, and this release of robust-options "
+            f"reads format version {format_version} only; retrain the model, or load it with the robust-options "
+            "release that saved it"
+        )
 
 
 def check_finite_parameters(module: Any, path: Any) -> None:

@@ -30,9 +30,8 @@ samples the same batches and writes the same evaluation rows and parameters as a
 one, on CPU (``tests/test_runs.py`` checks equality). For AROSAC, DAGGER and NAIVE a checkpoint is
 saved after a whole iteration (``model.at_resumable_point``), with every subtask SAC's replay
 buffer, optimiser states and step counters, and resumes exactly too; so do MADDPG and PAIRED. A
-model that does not say it saves all its training state (``saves_all_training_state``: an
-AROSAC-family model saved before its SACs' step counters were kept, another package's algorithm)
-resumes with a warning and ``"exact": false`` in ``resumed``.
+model that does not say it saves all its training state (``saves_all_training_state``: another
+package's algorithm) resumes with a warning and ``"exact": false`` in ``resumed``.
 
 **Ctrl-C** (SIGINT, when ``train_run`` runs in the main thread): the first one finishes the current
 step, saves a checkpoint there (if checkpoints are on), ``model.zip``, sets ``status`` to

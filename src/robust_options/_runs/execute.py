@@ -95,6 +95,8 @@ def _configure_logger(model: Any, out: Path, tensorboard: bool, verbose: int, st
 def _warn_of_no_updates(model: Any, steps: int, run: dict[str, Any]) -> None:
     """Warn (and record in ``run``) when the run would end before its first gradient update."""
     learning_starts = getattr(model, "learning_starts", None)
+    if learning_starts is None:  # AROSAC's family keeps it in config (each subtask's, in its own steps)
+        learning_starts = getattr(getattr(model, "config", None), "learning_starts", None)
     if isinstance(learning_starts, (int, np.integer)) and learning_starts >= steps:
         message = (
             f"learning_starts={learning_starts} >= steps={steps}: the run collects experience but makes "

@@ -44,8 +44,9 @@ Design decisions:
   evaluation that fell due twice in one iteration is made once). A callback returning ``False``
   stops training there; ``num_timesteps`` still counts the whole iteration.
 * **Saving.** ``save`` stores every subtask's networks (the MultiTaskPolicy), D, the entropy
-  coefficients, every subtask SAC's optimiser states and the counters; a loaded (or ``close()``d,
-  or ``set_env``) model resumes from them. Like SB3 it leaves the replay buffers out
+  coefficients, every subtask SAC's optimiser states, the counters and the file format
+  (:data:`FORMAT_VERSION`: ``load`` refuses a file of another); a loaded (or ``close()``d, or
+  ``set_env``) model resumes from them. Like SB3 it leaves the replay buffers out
   (``save_replay_buffer``/``load_replay_buffer`` carry them through the workers).
 """
 
@@ -59,6 +60,7 @@ import pathlib
 import pickle
 import sys
 import time
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar, TypeVar, cast
 
 import cloudpickle
@@ -113,6 +115,10 @@ AROSAC_HYPERPARAMETERS: dict[str, dict[str, Any]] = {
 }
 # Other envs: SB3's SAC defaults.
 GENERIC_HYPERPARAMETERS: dict[str, Any] = {key: ROSAC_GENERIC_HYPERPARAMETERS[key] for key in _SETTINGS}
+
+#: The layout of the files AROSAC, DAGGER and NAIVE save (recorded in each as ``format_version``);
+#: ``load`` refuses a file of another. Raise it whenever a saved attribute changes meaning or goes.
+FORMAT_VERSION = 1
 
 # Roles in the seed derivation, so no two uses of the base seed share a stream.
 _SEED_SAC_INIT, _SEED_TRAIN, _SEED_ROLLOUT = 0, 1, 2
@@ -195,35 +201,6 @@ def _default_workers(num_subtasks: int) -> int:
 
 _POLICY_KWARGS = frozenset({"net_arch", "activation_fn", "n_critics", "optimizer_class", "optimizer_kwargs"})
 
-# AROSAC's read-only settings and the TrainerConfig field each one reads.
-_CONFIG_ATTRIBUTES = {
-    "initial_state_mix": "mix",
-    **{
-        name: name
-        for name in (
-            "batch_size",
-            "ent_coef",
-            "buffer_size",
-            "learning_starts",
-            "random_steps",
-            "tau",
-            "gamma",
-            "train_freq",
-            "gradient_steps",
-            "target_entropy",
-            "relabel_completions",
-            "env_completion_bonus",
-            "precision",
-        )
-    },
-}
-
-
-def _is_policy(policy: Any) -> bool:
-    return (isinstance(policy, str) and policy in AROSAC.policy_aliases) or (
-        isinstance(policy, type) and issubclass(policy, BasePolicy)
-    )
-
 
 def check_train_freq(train_freq: Any) -> int | tuple[int, str]:
     """``train_freq`` in SB3's forms: a positive int, or ``(positive int, "step" | "episode")``."""
@@ -234,11 +211,46 @@ def check_train_freq(train_freq: Any) -> int | tuple[int, str]:
     return positive_int(train_freq, "train_freq")
 
 
+def _checked_ent_coef(ent_coef: Any) -> float | str:
+    entropy_coefficient(ent_coef, "ent_coef")  # refused now; _setup_model reads its initial value
+    return cast("float | str", ent_coef)
+
+
+# AROSAC's arguments that are TrainerConfig fields: the field each fills and its check (which names
+# the argument). __init__ and load(path, batch_size=...) both go through it.
+_CONFIG_ARGUMENTS: dict[str, tuple[str, Callable[[Any], Any]]] = {
+    "initial_state_mix": ("mix", lambda value: probability(value, "initial_state_mix")),
+    "batch_size": ("batch_size", lambda value: positive_int(value, "batch_size")),
+    "ent_coef": ("ent_coef", _checked_ent_coef),
+    "buffer_size": ("buffer_size", lambda value: positive_int(value, "buffer_size")),
+    "learning_starts": ("learning_starts", lambda value: positive_int(value, "learning_starts", minimum=0)),
+    "random_steps": ("random_steps", lambda value: positive_int(value, "random_steps", minimum=0, allow_none=True)),
+    "tau": ("tau", lambda value: probability(value, "tau", open_low=True)),
+    "gamma": ("gamma", lambda value: discount(value, "gamma")),
+    "train_freq": ("train_freq", check_train_freq),
+    "gradient_steps": ("gradient_steps", lambda value: positive_int(value, "gradient_steps")),
+    "target_entropy": ("target_entropy", target_entropy_check),
+    "relabel_completions": ("relabel_completions", bool),
+    "env_completion_bonus": ("env_completion_bonus", bool),
+    "precision": ("precision", check_precision),
+}
+
+
+def _config_fields(arguments: Mapping[str, Any]) -> dict[str, Any]:
+    """The :class:`TrainerConfig` fields of AROSAC's setting ``arguments`` (``initial_state_mix``: ``mix``), checked."""
+    return {_CONFIG_ARGUMENTS[name][0]: _CONFIG_ARGUMENTS[name][1](value) for name, value in arguments.items()}
+
+
+def _is_policy(policy: Any) -> bool:
+    return (isinstance(policy, str) and policy in AROSAC.policy_aliases) or (
+        isinstance(policy, type) and issubclass(policy, BasePolicy)
+    )
+
+
 class AROSAC(BaseAlgorithm):
     """Asynchronous Robust Option SAC (paper, Algorithm 3), with SB3's API; see the module docstring.
 
-    ``AROSAC("MultiTaskPolicy", env, ...)`` as any SB3 algorithm; the older ``AROSAC(env, ...)``
-    (an env or env id first, no policy) is still accepted.
+    ``AROSAC("MultiTaskPolicy", env, ...)`` as any SB3 algorithm.
 
     Args:
         policy: ``"MultiTaskPolicy"`` (or a subclass of :class:`MultiTaskPolicy`).
@@ -313,10 +325,11 @@ class AROSAC(BaseAlgorithm):
     workers (now, or when they start), so ``CheckpointCallback(save_replay_buffer=True)`` works;
     ``replay_buffer`` is a handle to them (``None`` before the workers start).
 
-    Settings: :attr:`config` (a :class:`~robust_options.algos.subtask_training.TrainerConfig`) is the
-    one store of the subtask SACs' settings; ``batch_size``, ``gamma``, ``tau``, ``ent_coef`` and
-    the others of its fields are read-only views of it, and its network fields are read from
+    Settings: :attr:`config` (a :class:`~robust_options.algos.subtask_training.TrainerConfig`) is where
+    the subtask SACs' settings are: ``model.config.batch_size``, ``model.config.gamma``,
+    ``model.config.mix`` (``initial_state_mix``) and so on; its network fields come from
     ``policy_kwargs``. :meth:`trainer_config` is that config at the current iteration's learning rate.
+    ``AROSAC.load(path, batch_size=64)`` (SB3's keyword form) changes the loaded config.
 
     What SB3 offers and AROSAC refuses, by design: several envs (``VecEnv.num_envs > 1``: every
     subtask already trains on its own env), action noise and gSDE.
@@ -328,11 +341,17 @@ class AROSAC(BaseAlgorithm):
     completion_bonus: ClassVar[str] = "robust"
     #: where subtask MDP episodes start: "env" (D mixed with the env's distribution) or "naive".
     start_distribution: ClassVar[str] = "env"
+    #: a checkpoint taken :attr:`at_resumable_point` resumes exactly as the uninterrupted run goes on
+    #: (the run layer asks): it holds the networks, D, the entropy coefficients, the iteration count
+    #: and each subtask SAC's optimiser states and step counters (``training_states``), the replay
+    #: buffers go with it (``save_replay_buffer``), and every iteration reseeds its SACs and starts
+    #: fresh episodes. ``load`` reads only files of the current format, which hold all of this.
+    saves_all_training_state: ClassVar[bool] = True
 
     def __init__(
         self,
-        policy: str | type[MultiTaskPolicy] | GymEnv = "MultiTaskPolicy",
-        env: GymEnv | str | None = None,
+        policy: str | type[MultiTaskPolicy],
+        env: GymEnv | str | None,
         steps_per_iteration: int = 10_000,
         n_workers: int | None = None,
         backend: str = "process",
@@ -366,9 +385,10 @@ class AROSAC(BaseAlgorithm):
         _init_setup_model: bool = True,
     ) -> None:
         if not _is_policy(policy):
-            if env is not None:
-                raise TypeError(f"policy must be 'MultiTaskPolicy' or a MultiTaskPolicy subclass, got {policy!r}")
-            policy, env = "MultiTaskPolicy", policy  # the older AROSAC(env, ...) form
+            raise TypeError(
+                f"policy must be 'MultiTaskPolicy' or a MultiTaskPolicy subclass (SB3's order: "
+                f"{type(self).__name__}('MultiTaskPolicy', env, ...)), got {policy!r}"
+            )
         if isinstance(env, VecEnvWrapper):
             raise ValueError(
                 f"env: {type(self).__name__}'s workers step their own copies of the env outside any VecEnv, so "
@@ -384,7 +404,7 @@ class AROSAC(BaseAlgorithm):
             learning_rate = positive(learning_rate, "learning_rate")  # else a schedule, which SB3 calls
         source = env
         super().__init__(
-            cast("str | type[BasePolicy]", policy),  # _is_policy admitted it (or it was swapped in above)
+            cast("str | type[BasePolicy]", policy),  # _is_policy admitted it
             env,
             learning_rate=learning_rate,
             policy_kwargs=policy_kwargs,
@@ -405,41 +425,41 @@ class AROSAC(BaseAlgorithm):
         self.backend = backend
         self.n_workers = positive_int(n_workers, "n_workers", allow_none=True)
         self.ray_address = ray_address
-        ent_coef = defaults["ent_coef"] if ent_coef is None else ent_coef
-        entropy_coefficient(ent_coef, "ent_coef")  # refused now; _setup_model reads its initial value
         self.rollout_deterministic = bool(rollout_deterministic)
         self.ent_coef_decay = non_negative(ent_coef_decay, "ent_coef_decay")
         self.min_ent_coef = non_negative(min_ent_coef, "min_ent_coef")
-        if self.ent_coef_decay and isinstance(ent_coef, str):
-            raise ValueError(f"ent_coef_decay: a decay needs a fixed ent_coef, got ent_coef={ent_coef!r}")
         self.rollout_max_subtasks = positive_int(rollout_max_subtasks, "rollout_max_subtasks", allow_none=True)
         self.policy_kwargs = dict(self.policy_kwargs)
         self.policy_kwargs.setdefault("net_arch", list(defaults["net_arch"]))
         unknown = set(self.policy_kwargs) - _POLICY_KWARGS
         if unknown:
             raise ValueError(f"policy_kwargs: unknown keys {sorted(unknown)}; allowed are {sorted(_POLICY_KWARGS)}")
-        #: The one store of the subtask SACs' settings; the attributes of the same names read it.
+        settings = dict(
+            initial_state_mix=initial_state_mix,
+            batch_size=defaults["batch_size"] if batch_size is None else batch_size,
+            ent_coef=defaults["ent_coef"] if ent_coef is None else ent_coef,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            random_steps=random_steps,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            target_entropy=target_entropy,
+            relabel_completions=relabel_completions,
+            env_completion_bonus=env_completion_bonus,
+            precision=precision,
+        )
+        #: The subtask SACs' settings, their one store (``model.config.batch_size`` ...).
         self.config = TrainerConfig(
             bonus=self.completion_bonus,
             start=self.start_distribution,
-            mix=probability(initial_state_mix, "initial_state_mix"),
             # The schedule's start; trainer_config() gives each iteration its own value.
             learning_rate=float(learning_rate(1.0)) if callable(learning_rate) else learning_rate,
-            batch_size=positive_int(defaults["batch_size"] if batch_size is None else batch_size, "batch_size"),
-            ent_coef=ent_coef,
-            buffer_size=positive_int(buffer_size, "buffer_size"),
-            learning_starts=positive_int(learning_starts, "learning_starts", minimum=0),
-            random_steps=positive_int(random_steps, "random_steps", minimum=0, allow_none=True),
-            tau=probability(tau, "tau", open_low=True),
-            gamma=discount(gamma, "gamma"),
-            train_freq=check_train_freq(train_freq),
-            gradient_steps=positive_int(gradient_steps, "gradient_steps"),
-            target_entropy=target_entropy_check(target_entropy),
-            relabel_completions=bool(relabel_completions),
-            env_completion_bonus=bool(env_completion_bonus),
-            precision=check_precision(precision),
+            **_config_fields(settings),
             **TrainerConfig.network_fields(self.policy_kwargs),
         )
+        self._check_ent_coef_decay()
         if self.seed is None:
             self.seed = int(np.random.SeedSequence().generate_state(1)[0])
         self.seed = seed_check(self.seed, "seed", allow_none=True)
@@ -490,7 +510,6 @@ class AROSAC(BaseAlgorithm):
         return int(cast(spaces.Discrete, subtask_space).n)
 
     def _setup_model(self) -> None:
-        self._adopt_legacy_settings()
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         self.policy = self.policy_class(  # type: ignore[assignment]
@@ -498,24 +517,24 @@ class AROSAC(BaseAlgorithm):
         ).to(self.device)
         k = self.num_subtasks
         if self.ent_coef_values is None:
-            self.ent_coef_values = np.full(k, entropy_coefficient(self.ent_coef, "ent_coef"), dtype=np.float32)
+            self.ent_coef_values = np.full(k, entropy_coefficient(self.config.ent_coef, "ent_coef"), dtype=np.float32)
         self.ent_coef_values = np.asarray(self.ent_coef_values, dtype=np.float32)
         if self.initial_states is None:
             self.initial_states = [[] for _ in range(k)]
 
-    def _adopt_legacy_settings(self) -> None:
-        """Fold settings found as plain attributes into :attr:`config` (SB3's ``load`` puts them there).
+    def _check_ent_coef_decay(self) -> None:
+        if self.ent_coef_decay and isinstance(self.config.ent_coef, str):
+            raise ValueError(f"ent_coef_decay: a decay needs a fixed ent_coef, got ent_coef={self.config.ent_coef!r}")
 
-        Files saved before the config was the one store hold each setting as an attribute, and
-        ``load(path, batch_size=...)`` sets one the same way; the properties below would hide them.
-        The network fields are re-read from ``policy_kwargs``, their source, which ``load`` restores.
+    def _apply_load_overrides(self, arguments: Mapping[str, Any]) -> None:
+        """Put settings given to ``load(path, batch_size=64, ...)`` (SB3's keyword form) into :attr:`config`, checked.
+
+        SB3's ``load`` would set each as a plain attribute, which nothing reads: AROSAC reads its
+        settings from the config.
         """
-        given = {field: self.__dict__.pop(name) for name, field in _CONFIG_ATTRIBUTES.items() if name in self.__dict__}
-        if "train_freq" in given:
-            given["train_freq"] = check_train_freq(given["train_freq"])  # a JSON list in old files
-        if "precision" in given:  # load(path, precision=...)
-            given["precision"] = check_precision(given["precision"])
-        self.config = dataclasses.replace(self.config, **given, **TrainerConfig.network_fields(self.policy_kwargs))
+        if arguments:
+            self.config = dataclasses.replace(self.config, **_config_fields(arguments))
+            self._check_ent_coef_decay()
 
     def _policy_spec(self) -> PolicySpec:
         # check_multitask_spaces admitted these spaces.
@@ -524,77 +543,6 @@ class AROSAC(BaseAlgorithm):
     def trainer_config(self) -> TrainerConfig:
         """The settings every subtask's SAC and subtask MDP are built with, at this iteration's learning rate."""
         return dataclasses.replace(self.config, learning_rate=float(self.lr_schedule(self._current_progress_remaining)))
-
-    # ------------------------------------------------------------------ settings (read-only views of config)
-    @property
-    def initial_state_mix(self) -> float:
-        """Probability that a subtask MDP's reset draws from D (``config.mix``)."""
-        return self.config.mix
-
-    @property
-    def batch_size(self) -> int:
-        """Each subtask SAC's batch size."""
-        return self.config.batch_size
-
-    @property
-    def ent_coef(self) -> float | str:
-        """The entropy coefficient as given: a float, ``"auto"`` or ``"auto_<init>"``."""
-        return self.config.ent_coef
-
-    @property
-    def buffer_size(self) -> int:
-        """Each subtask SAC's replay buffer size."""
-        return self.config.buffer_size
-
-    @property
-    def learning_starts(self) -> int:
-        """Steps of each subtask before its SAC trains, counted once over the run."""
-        return self.config.learning_starts
-
-    @property
-    def random_steps(self) -> int | None:
-        """Steps of each subtask acted at random, counted once (``None``: ``learning_starts``)."""
-        return self.config.random_steps
-
-    @property
-    def tau(self) -> float:
-        """The target networks' soft-update rate."""
-        return self.config.tau
-
-    @property
-    def gamma(self) -> float:
-        """The discount."""
-        return self.config.gamma
-
-    @property
-    def train_freq(self) -> int | tuple[int, str]:
-        """SB3's ``train_freq``: an int or ``(n, "step" | "episode")``."""
-        return self.config.train_freq
-
-    @property
-    def gradient_steps(self) -> int:
-        """Gradient steps per update."""
-        return self.config.gradient_steps
-
-    @property
-    def target_entropy(self) -> float | str:
-        """The entropy target of a tuned ``ent_coef``."""
-        return self.config.target_entropy
-
-    @property
-    def relabel_completions(self) -> bool:
-        """Whether stored completion rewards are recomputed with each new frozen value."""
-        return self.config.relabel_completions
-
-    @property
-    def env_completion_bonus(self) -> bool:
-        """Whether the subtask MDPs keep the env's completion bonus B."""
-        return self.config.env_completion_bonus
-
-    @property
-    def precision(self) -> str:
-        """The subtask SACs' first-layer precision, as asked (``"auto"``, ``"fp32"`` or ``"bf16"``)."""
-        return self.config.precision
 
     # ------------------------------------------------------------------ workers
     def _workers(self) -> Backend:
@@ -620,30 +568,16 @@ class AROSAC(BaseAlgorithm):
             resume=self._resume_points(),
         )
         self._backend = backend
-        pending = getattr(self, "_pending_buffers", None)
-        if pending is not None:
-            backend.set_replay_buffers(pending)
+        if self._pending_buffers is not None:
+            backend.set_replay_buffers(self._pending_buffers)
             self._pending_buffers = None
         return backend
 
     def _resume_points(self) -> list[tuple[float | None, dict[str, Any] | None]]:
         """Per subtask, the entropy coefficient and optimiser states its SAC continues from."""
         assert self.ent_coef_values is not None
-        states = getattr(self, "training_states", None) or [None] * self.num_subtasks
+        states = self.training_states or [None] * self.num_subtasks
         return [(float(self.ent_coef_values[k]), states[k]) for k in range(self.num_subtasks)]
-
-    @property
-    def saves_all_training_state(self) -> bool:
-        """Whether a checkpoint :attr:`at_resumable_point` resumes exactly as the uninterrupted run goes on.
-
-        It holds the networks, D, the entropy coefficients, the iteration count and each subtask
-        SAC's optimiser states and step counters (``training_states``), and the replay buffers go
-        with it (``save_replay_buffer``); every iteration reseeds its SACs and starts fresh
-        episodes. False for a model saved before the step counters were kept: its SACs would
-        count their ``learning_starts`` again.
-        """
-        states = getattr(self, "training_states", None) or []
-        return all(state is None or "num_timesteps" in state for state in states)
 
     @property
     def at_resumable_point(self) -> bool:
@@ -653,13 +587,13 @@ class AROSAC(BaseAlgorithm):
         taken in the middle of the replay would hold the iteration's final networks and D under an
         earlier step count.
         """
-        return self.num_timesteps >= getattr(self, "trained_timesteps", 0)
+        return self.num_timesteps >= self.trained_timesteps
 
     @property
     def replay_buffer(self) -> WorkerReplayBuffers | None:
         """A handle to the subtasks' replay buffers (``None`` while no worker runs and none is loaded)."""
         running = self._backend is not None and self._backend.started
-        return WorkerReplayBuffers(self) if running or getattr(self, "_pending_buffers", None) else None
+        return WorkerReplayBuffers(self) if running or self._pending_buffers else None
 
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         """Save every subtask's replay buffer (a list in subtask order) to a pickle file."""
@@ -753,7 +687,7 @@ class AROSAC(BaseAlgorithm):
 
     def _decayed_ent_coef(self) -> float | None:
         """The iteration's fixed entropy coefficient after ``ent_coef_decay`` (``None``: no decay)."""
-        if not getattr(self, "ent_coef_decay", 0.0):
+        if not self.ent_coef_decay:
             return None
         assert self.ent_coef_values is not None
         self.ent_coef_values = np.maximum(self.min_ent_coef, self.ent_coef_values - self.ent_coef_decay).astype(
@@ -779,7 +713,7 @@ class AROSAC(BaseAlgorithm):
             learning_rate=float(self.lr_schedule(self._current_progress_remaining)),
             ent_coef=ent_coef,
         )
-        states = getattr(self, "training_states", None) or [None] * k
+        states = self.training_states or [None] * k
         for result in results:
             load_multitask_weights(self.policy, result.subtask, result.weights)
             self.ent_coef_values[result.subtask] = result.ent_coef
@@ -920,8 +854,7 @@ class AROSAC(BaseAlgorithm):
             new_obs = {key: np.asarray(value)[None] for key, value in observation.items()}
             transitions.append((new_obs, float(reward), bool(terminated or truncated), info))
 
-        max_subtasks = getattr(self, "rollout_max_subtasks", None)
-        options = {} if max_subtasks is None else {"max_subtasks": int(max_subtasks)}
+        options = {} if self.rollout_max_subtasks is None else {"max_subtasks": int(self.rollout_max_subtasks)}
         steps = run_episodes(
             self,
             self._rollout_pool,
@@ -939,15 +872,22 @@ class AROSAC(BaseAlgorithm):
         return [*super()._excluded_save_params(), "_backend", "_env_factory", "_rollout_pool", "_pending_buffers"]
 
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
-        """SB3's ``save``, recording the class so that ``load`` refuses another algorithm's file."""
+        """SB3's ``save``, recording the class and the file format, which ``load`` checks."""
         self.robust_options_class = type(self).__name__
+        self.format_version = FORMAT_VERSION
         super().save(path, exclude=exclude, include=include)
 
     @classmethod
     def load(cls, path: Any, env: GymEnv | None = None, device: th.device | str = "auto", **kwargs: Any):  # type: ignore[override]
-        """SB3's ``load``, refusing a file saved by another algorithm (``DAGGER.load`` of an AROSAC file, say)."""
-        check_saved_model(path, cls.__name__)
+        """SB3's ``load``, refusing a file of another algorithm (``DAGGER.load`` of an AROSAC file, say) or format.
+
+        Settings among ``kwargs`` (``batch_size=64``, ``initial_state_mix=0.5``...) replace the
+        saved config's, checked as the constructor checks them.
+        """
+        check_saved_model(path, cls.__name__, format_version=FORMAT_VERSION)
+        overrides = {name: kwargs.pop(name) for name in list(kwargs) if name in _CONFIG_ARGUMENTS}
         model = super().load(path, env=env, device=device, **kwargs)
+        model._apply_load_overrides(overrides)
         check_finite_parameters(model.policy, path)
         return model
 
@@ -1008,8 +948,8 @@ class NAIVE(AROSAC):
 
     def __init__(
         self,
-        policy: str | type[MultiTaskPolicy] | GymEnv = "MultiTaskPolicy",
-        env: GymEnv | str | None = None,
+        policy: str | type[MultiTaskPolicy],
+        env: GymEnv | str | None,
         *args: Any,
         n_rollouts: int = 0,
         **kwargs: Any,
