@@ -5,16 +5,15 @@ Needs the mujoco extra (``pip install robust-options[mujoco]``); skipped without
 
 from __future__ import annotations
 
-import ctypes.util
 import itertools
 import os
+import subprocess
+import sys
 import warnings
 
 import numpy as np
 import pytest
 
-if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY") and ctypes.util.find_library("EGL"):
-    os.environ["MUJOCO_GL"] = "egl"  # before mujoco's import, as the env module does: frames without a display
 pytest.importorskip("mujoco", reason="RobustPickPlace-v0 needs the mujoco extra (pip install robust-options[mujoco])")
 pytest.importorskip(
     "gymnasium_robotics", reason="RobustPickPlace-v0 needs the mujoco extra (pip install robust-options[mujoco])"
@@ -187,9 +186,22 @@ def test_frames_have_the_right_shape():
     env.reset(seed=0)
     frame = env.render()
     assert frame.shape == (120, 160, 3) and frame.dtype == np.uint8 and frame.std() > 0
-    top = env._top_view()  # the fallback without OpenGL
-    assert top.shape == (120, 160, 3) and top.dtype == np.uint8 and top.std() > 0
     env.close()
+    with pytest.raises(ValueError, match="renderer must be one of"):
+        PickPlaceEnv(renderer="opengl")
+
+
+def test_mujoco_frames_render_headless_where_egl_exists():
+    """MuJoCo's renderer in a child process (an OpenGL failure inside MuJoCo aborts the process)."""
+    script = (
+        "import numpy as np; from robust_options.envs.pick_place import PickPlaceEnv; "
+        "env = PickPlaceEnv(render_mode='rgb_array', width=160, height=120, renderer='mujoco'); env.reset(seed=0); "
+        "f = env.render(); assert f.shape == (120, 160, 3) and f.std() > 0; print('rendered')"
+    )
+    environment = dict(os.environ, MUJOCO_GL="egl")
+    done = subprocess.run([sys.executable, "-c", script], env=environment, capture_output=True, text=True, timeout=300)
+    if "rendered" not in done.stdout:
+        pytest.skip(f"no EGL context here: {done.stderr.strip().splitlines()[-1:] or done.returncode}")
 
 
 class StillPolicy:

@@ -92,9 +92,9 @@ Differences from the authors' code, and why:
   ``PLACE_OBJ_PT2`` then asks the released cube to stay where it was released; both are kept as they
   are.
 
-Rendering: ``rgb_array`` frames from MuJoCo's renderer (``MUJOCO_GL=egl``, else ``osmesa``, is chosen
-where the library is found, when no display is set and ``MUJOCO_GL`` is not), or, where no OpenGL
-context can be made, a top view drawn with the library's canvas.
+Rendering: ``rgb_array`` frames are a top view of the table drawn with the library's canvas (no
+OpenGL needed), or, with ``renderer="mujoco"``, MuJoCo's 3-D frames from the authors' camera, which
+need an OpenGL context (``MUJOCO_GL=egl`` on a headless machine: set it before mujoco is imported).
 
 Version History:
 
@@ -103,11 +103,9 @@ Version History:
 
 from __future__ import annotations
 
-import ctypes.util
 import dataclasses
 import importlib.util
 import itertools
-import os
 from pathlib import Path
 from typing import Any
 
@@ -118,16 +116,8 @@ from robust_options._validation import positive_int
 from robust_options.envs.core import Adversary, MultiTaskEnv, parse_subtask
 from robust_options.envs.rendering import Canvas
 
-if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-    # Headless: MuJoCo's default (glfw) needs a display; EGL, else OSMesa, renders without one. Only a
-    # library that is there is named: mujoco fails to import with one that is not.
-    for backend, library in (("egl", "EGL"), ("osmesa", "OSMesa")):
-        if ctypes.util.find_library(library):
-            os.environ["MUJOCO_GL"] = backend
-            break
-
 try:
-    import mujoco  # after MUJOCO_GL: mujoco reads it when imported
+    import mujoco
 except ModuleNotFoundError as error:  # the optional extra
     raise ModuleNotFoundError(
         "RobustPickPlace-v0 needs MuJoCo and Gymnasium-Robotics' Fetch model: pip install robust-options[mujoco]",
@@ -139,6 +129,7 @@ __all__ = [
     "DISTANCE_THRESHOLD",
     "MODE_TYPES",
     "OBJECT_LENGTH",
+    "RENDERERS",
     "TABLE_HEIGHT",
     "PickPlaceEnv",
     "PickPlaceState",
@@ -149,6 +140,9 @@ __all__ = [
     "top_of_tower",
     "tower_is_safe",
 ]
+
+#: ``PickPlaceEnv``'s frame makers: the library's top view, or MuJoCo's renderer.
+RENDERERS = ("topdown", "mujoco")
 
 #: The mode types in the order ``make_pick_place_model`` lists one cube's modes.
 MODE_TYPES = (
@@ -354,7 +348,11 @@ class PickPlaceEnv(MultiTaskEnv[PickPlaceState]):
         initial_subtask: the first subtask (name or index), ``None`` for a uniformly random one.
         adversary: who picks the next cube after a placement (default: uniform random).
         render_mode: ``"rgb_array"``, ``"human"`` or ``None``.
-        width, height: frame size in pixels.
+        width: frame width in pixels.
+        height: frame height in pixels.
+        renderer: ``"topdown"`` (the library's canvas, no OpenGL) or ``"mujoco"`` (MuJoCo's renderer;
+            needs an OpenGL context: an OpenGL failure inside MuJoCo can abort the process, so it is
+            asked for, never tried).
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}
@@ -370,7 +368,11 @@ class PickPlaceEnv(MultiTaskEnv[PickPlaceState]):
         render_mode: str | None = None,
         width: int = 480,
         height: int = 360,
+        renderer: str = "topdown",
     ) -> None:
+        if renderer not in RENDERERS:
+            raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
+        self.renderer = renderer
         self.num_objects = positive_int(num_objects, "num_objects")
         if self.num_objects > len(_OBJECT_COLORS):
             raise ValueError(f"num_objects must be between 1 and {len(_OBJECT_COLORS)}, got {num_objects}")
@@ -409,7 +411,6 @@ class PickPlaceEnv(MultiTaskEnv[PickPlaceState]):
         self.data = mujoco.MjData(self.model)
         self._loaded: PickPlaceState | None = None
         self._renderer: Any = None
-        self._render_failed = False
         m = self.model
         self._grip_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "robot0:grip")
         self._gripper_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "robot0:gripper_link")
@@ -718,20 +719,16 @@ class PickPlaceEnv(MultiTaskEnv[PickPlaceState]):
     # ---------------------------------------------------------------- rendering
     def _draw(self) -> np.ndarray:
         assert self.state is not None
+        if self.renderer == "topdown":
+            return self._top_view()
         self._load(self.state)
-        if not self._render_failed:
-            try:
-                if self._renderer is None:
-                    self._renderer = mujoco.Renderer(self.model, self.height, self.width)
-                camera = mujoco.MjvCamera()
-                camera.lookat[:] = self.data.xpos[self._gripper_body]
-                camera.distance, camera.azimuth, camera.elevation = 2.5, 132.0, -14.0  # their _viewer_setup
-                self._renderer.update_scene(self.data, camera)
-                return np.asarray(self._renderer.render(), dtype=np.uint8).copy()
-            except Exception:  # no OpenGL context here (no EGL, OSMesa or display): draw a top view instead
-                self._render_failed = True
-                self._renderer = None
-        return self._top_view()
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+        camera = mujoco.MjvCamera()
+        camera.lookat[:] = self.data.xpos[self._gripper_body]
+        camera.distance, camera.azimuth, camera.elevation = 2.5, 132.0, -14.0  # their _viewer_setup
+        self._renderer.update_scene(self.data, camera)
+        return np.asarray(self._renderer.render(), dtype=np.uint8).copy()
 
     def _top_view(self) -> np.ndarray:
         """A top view of the table (the library's canvas), sized ``width x height``."""
