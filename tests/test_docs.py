@@ -120,12 +120,18 @@ def small_budgets(monkeypatch):
 
 @pytest.fixture
 def isolated_env_registry():
-    """Envs a page registers (contract.md's Corridor) are gone afterwards: later tests see the built-in table."""
+    """Envs and algorithms a page registers (contract.md's Corridor, cli.md's example) are gone afterwards:
+    later tests see the built-in tables."""
     import gymnasium as gym
 
+    from robust_options.algos.registry import ALGORITHMS
     from robust_options.envs import registry
 
-    saved = [(gym.registry, dict(gym.registry)), (registry._REGISTRY, dict(registry._REGISTRY))]
+    saved = [
+        (gym.registry, dict(gym.registry)),
+        (registry._REGISTRY, dict(registry._REGISTRY)),
+        (ALGORITHMS, dict(ALGORITHMS)),
+    ]
     yield
     for table, entries in saved:
         table.clear()
