@@ -23,7 +23,6 @@ checked by running their code again with one thing changed), are those of ``diff
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import math
 import sys
 import types
@@ -32,21 +31,13 @@ from pathlib import Path
 from typing import Any, Generic, TypeVar
 
 import numpy as np
+from _reference import load_module  # the benchmarks folder is on sys.path for every script importing this
 
 from robust_options.envs.f110 import step_car
 from robust_options.envs.f110.dynamics import MAX_STEERING
 from robust_options.envs.f110.obstacles import F110ObstacleEnv, ObstacleMode, jump_state
 
 STEP_RULES = ("crash", "end pose", "reward", "completion", "observation", "jump")
-
-
-def _load(name: str, path: Path) -> types.ModuleType:
-    spec = importlib.util.spec_from_file_location(name, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 def load_reference(reference: Path, modules: dict[str, str]) -> dict[str, types.ModuleType]:
@@ -99,7 +90,7 @@ def load_reference(reference: Path, modules: dict[str, str]) -> dict[str, types.
     saved = {name: sys.modules.get(name) for name in [*stubs, *modules]}
     sys.modules.update(stubs)
     try:
-        return {name: _load(name, path) for name, path in paths.items()}
+        return {name: load_module(name, path) for name, path in paths.items()}
     finally:
         for name, previous in saved.items():
             if previous is None:

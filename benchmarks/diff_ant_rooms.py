@@ -31,7 +31,6 @@ not compared: the rules are, on the same states, through their own functions:
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
 import os
 import sys
@@ -49,6 +48,9 @@ import robust_options  # noqa: F401  (registers the envs)
 from robust_options._io import write_report
 from robust_options.envs import ant_rooms as ours
 from robust_options.envs.ant_rooms import NQ, NV, AntRoomsEnv
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _reference import load_module
 
 RESULTS = Path(__file__).resolve().parent / "results" / "suite" / "ant_rooms"
 RULES = ("structure", "walls", "start", "crash", "completion", "guard", "reward", "jump")
@@ -114,15 +116,6 @@ def _stub_mujoco_env(timestep: float, torso_height: float) -> type:
             return self.reset_model()
 
     return MujocoEnv
-
-
-def _load(name: str, path: Path) -> types.ModuleType:
-    spec = importlib.util.spec_from_file_location(name, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 @contextmanager
@@ -202,9 +195,9 @@ def load_reference(folder: Path) -> dict[str, types.ModuleType]:
     }
     names = ["gym.envs.mujoco.ant_v3", "hybrid_gym.envs.ant_rooms.mode", "hybrid_gym.envs.ant_rooms.transition"]
     with _stubbed({**stubs, **{name: types.ModuleType(name) for name in names}}):
-        gym_ant = _load("gym.envs.mujoco.ant_v3", folder / "gym_ant.py")
-        mode = _load("hybrid_gym.envs.ant_rooms.mode", folder / "mode.py")
-        transition = _load("hybrid_gym.envs.ant_rooms.transition", folder / "transition.py")
+        gym_ant = load_module("gym.envs.mujoco.ant_v3", folder / "gym_ant.py")
+        mode = load_module("hybrid_gym.envs.ant_rooms.mode", folder / "mode.py")
+        transition = load_module("hybrid_gym.envs.ant_rooms.transition", folder / "transition.py")
     return {"gym_ant": gym_ant, "mode": mode, "transition": transition}
 
 

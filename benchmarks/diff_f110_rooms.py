@@ -65,7 +65,6 @@ from robust_options.envs.f110.obstacles import jump_state
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _f110_reference import (
-    _load,
     angle_gap,
     crash_explanation,
     in_float64,
@@ -73,6 +72,7 @@ from _f110_reference import (
     their_state,
     their_step,
 )
+from _reference import load_module
 
 SUBTASKS = ("left", "right", "up")
 THEIR_NAMES = ("f110_room_left", "f110_room_right", "f110_room_up")
@@ -126,14 +126,14 @@ def load_reference(reference: Path) -> types.SimpleNamespace:
     saved = {name: sys.modules.get(name) for name in names}
     sys.modules.update(stubs)
     try:
-        obstacle_mode = _load("hybrid_gym.envs.f110.obstacle_mode", paths["obstacle_mode"])
-        mode = _load("hybrid_gym.envs.f110_rooms.mode", paths["mode"])
-        committed = _load("hybrid_gym.envs.f110_rooms.transition", paths["transition"])
+        obstacle_mode = load_module("hybrid_gym.envs.f110.obstacle_mode", paths["obstacle_mode"])
+        mode = load_module("hybrid_gym.envs.f110_rooms.mode", paths["mode"])
+        committed = load_module("hybrid_gym.envs.f110_rooms.transition", paths["transition"])
         recording = types.ModuleType("hybrid_gym.envs.f110.obstacle_mode")
         recording.__dict__.update(obstacle_mode.__dict__)
         recording.State = types.SimpleNamespace  # type: ignore[attr-defined]
         sys.modules["hybrid_gym.envs.f110.obstacle_mode"] = recording
-        transition = _load("hybrid_gym.envs.f110_rooms.transition", paths["transition"])
+        transition = load_module("hybrid_gym.envs.f110_rooms.transition", paths["transition"])
     finally:
         for name, previous in saved.items():
             if previous is None:

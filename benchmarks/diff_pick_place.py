@@ -33,7 +33,6 @@ because the cube is in the tower: ours adds B).
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
 import sys
 import types
@@ -54,6 +53,9 @@ from robust_options.envs.pick_place import (
     mode_of,
     tower_is_safe,
 )
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _reference import load_module
 
 RULES = ("goal", "observation", "success", "safety", "completion", "reward", "jump")
 RESULTS = Path(__file__).resolve().parent / "results" / "suite" / "pick_place"
@@ -106,12 +108,7 @@ def load_reference(reference: Path) -> tuple[Any, Any]:
     try:
         modules = []
         for name in ("mode", "transition"):
-            spec = importlib.util.spec_from_file_location(f"hybrid_gym.envs.pick_place.{name}", folder / f"{name}.py")
-            assert spec is not None and spec.loader is not None
-            module = importlib.util.module_from_spec(spec)
-            sys.modules[f"hybrid_gym.envs.pick_place.{name}"] = module
-            spec.loader.exec_module(module)
-            modules.append(module)
+            modules.append(load_module(f"hybrid_gym.envs.pick_place.{name}", folder / f"{name}.py"))
     finally:
         for name, previous in saved.items():
             if previous is None:
