@@ -8,7 +8,7 @@ from typing import Any
 
 import torch as th
 
-from robust_options.algos.policies import fast_bf16_available
+from robust_options.algos.common.device import fast_bf16_available
 
 
 def machine(**extra: Any) -> dict[str, Any]:

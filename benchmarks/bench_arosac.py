@@ -44,7 +44,7 @@ import torch
 import robust_options
 from robust_options._io import write_report
 from robust_options.algos import AROSAC, DAGGER, NAIVE, ROSAC
-from robust_options.algos.parallel import assign_subtasks
+from robust_options.algos.arosac.parallel import assign_subtasks
 from robust_options.eval import evaluate
 
 RESULTS = Path(__file__).resolve().parent / "results" / "arosac"

@@ -35,7 +35,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 import robust_options
 from robust_options._io import write_report
-from robust_options.algos.policies import default_threads
+from robust_options.algos.common.device import default_threads
 from robust_options.eval.plots import load_eval_csv, plot_learning_curves
 from robust_options.runs import RunConfig, latest_checkpoint, run_status, train_run
 

@@ -1,7 +1,7 @@
 """Training throughput of AROSAC's per-subtask learner: ``SubtaskSAC`` against SB3's ``SAC``.
 
 AROSAC, DAGGER and NAIVE train one SAC per subtask on its subtask MDP
-(``algos/subtask_training.py``). ``SubtaskSAC`` computes the same numbers as SB3's ``SAC``, bit for
+(``algos/arosac/subtask_training.py``). ``SubtaskSAC`` computes the same numbers as SB3's ``SAC``, bit for
 bit (``tests/test_arosac.py``), with less work per update. Both train here on the subtask MDP of
 subtask 0 (plain completion reward, the env's start states) with the paper's settings for the env
 (``AROSAC_HYPERPARAMETERS``: F1/10th [128, 128], batch 128, lr 1e-3, entropy 0.06; Rooms [64, 64],
@@ -35,8 +35,8 @@ from stable_baselines3 import SAC
 
 import robust_options
 from robust_options._io import write_report
-from robust_options.algos.arosac import AROSAC_HYPERPARAMETERS
-from robust_options.algos.subtask_training import SubtaskSAC
+from robust_options.algos.arosac.arosac import AROSAC_HYPERPARAMETERS
+from robust_options.algos.arosac.subtask_training import SubtaskSAC
 from robust_options.envs.wrappers import SubtaskMDP
 
 RESULTS = Path(__file__).resolve().parent / "results" / "subtask_sac"

@@ -11,7 +11,7 @@ ratio to SAC measured in the same run. Configurations:
 * ``ROSAC before``: the critics' first layer as one matmul over ``[s, a]`` copied per critic (the
   formulation before this benchmark), float32, with the overheads of the next row.
 * ``ROSAC split (fp32), SB3 mode switch and Polyak``: the first layer split into observation and
-  action parts (``algos/policies.py``), float32, with the training-mode switch walking every module
+  action parts (``algos/rosac/policies.py``), float32, with the training-mode switch walking every module
   (``nn.Module.train``) and SB3's ``polyak_update`` (two operations per tensor): the defaults
   before the per-call overhead was cut.
 * ``ROSAC split (fp32)``: the mode switch sets the flags from a list, one fused lerp for the
@@ -67,9 +67,9 @@ from torch.autograd.graph import increment_version
 import robust_options
 from robust_options._io import write_report
 from robust_options.algos import ROSAC
-from robust_options.algos.buffers import MultiTaskReplayBuffer
-from robust_options.algos.policies import MultiTaskCritic, MultiTaskPolicy
 from robust_options.algos.rosac import PAPER_HYPERPARAMETERS
+from robust_options.algos.rosac.buffers import MultiTaskReplayBuffer
+from robust_options.algos.rosac.policies import MultiTaskCritic, MultiTaskPolicy
 
 RESULTS = Path(__file__).resolve().parent / "results" / "throughput"
 ENVS = {"f110": "RobustF110-v0", "rooms": "RobustRooms-v0"}

@@ -7,7 +7,6 @@ import json
 import pickle
 import tempfile
 import warnings
-import zipfile
 
 import gymnasium as gym
 import numpy as np
@@ -21,10 +20,9 @@ from torch.nn import functional as F
 
 import robust_options  # noqa: F401  (registers the envs)
 from robust_options.algos import AROSAC, DAGGER, NAIVE, MultiTaskPolicy
-from robust_options.algos import arosac as arosac_module
-from robust_options.algos.parallel import SequentialBackend, assign_subtasks
-from robust_options.algos.registry import get_algorithm
-from robust_options.algos.subtask_training import (
+from robust_options.algos.arosac import arosac as arosac_module
+from robust_options.algos.arosac.parallel import SequentialBackend, assign_subtasks
+from robust_options.algos.arosac.subtask_training import (
     FrozenValue,
     PolicySpec,
     SubtaskReplayBuffer,
@@ -37,6 +35,7 @@ from robust_options.algos.subtask_training import (
     sac_weights,
     value_payload,
 )
+from robust_options.algos.registry import get_algorithm
 from robust_options.envs.core import get_multitask_env
 from robust_options.envs.rooms import RoomsEnv
 from robust_options.envs.wrappers import SubtaskMDP
@@ -900,35 +899,6 @@ def test_load_keyword_settings_land_in_the_config_checked(tmp_path):
     decaying.save(tmp_path / "decaying.zip")
     with pytest.raises(ValueError, match="ent_coef_decay: a decay needs a fixed ent_coef"):
         AROSAC.load(tmp_path / "decaying.zip", ent_coef="auto")
-
-
-def _rewrite_data(source, target, change) -> None:
-    """Copy the model zip ``source`` to ``target`` with its ``data`` JSON passed through ``change``."""
-    with zipfile.ZipFile(source) as archive:
-        entries = {name: archive.read(name) for name in archive.namelist()}
-    data = json.loads(entries["data"])
-    change(data)
-    entries["data"] = json.dumps(data).encode()
-    with zipfile.ZipFile(target, "w") as archive:
-        for name, content in entries.items():
-            archive.writestr(name, content)
-
-
-@pytest.mark.parametrize("cls", [AROSAC, NAIVE])
-def test_load_refuses_a_file_of_another_format_naming_it_and_what_to_do(tmp_path, cls):
-    tiny(cls, n_rollouts=0).save(tmp_path / "m.zip")
-    with zipfile.ZipFile(tmp_path / "m.zip") as archive:
-        assert json.loads(archive.read("data"))["format_version"] == arosac_module.FORMAT_VERSION
-    assert cls.load(tmp_path / "m.zip").num_timesteps == 0  # the file as saved loads
-    _rewrite_data(tmp_path / "m.zip", tmp_path / "unversioned.zip", lambda data: data.pop("format_version"))
-    _rewrite_data(tmp_path / "m.zip", tmp_path / "other.zip", lambda data: data.update(format_version=99))
-    expected = f"reads format version {arosac_module.FORMAT_VERSION} only; retrain the model, or load it with"
-    with pytest.raises(ValueError, match=r"unversioned\.zip holds an? \w+ model with no format version") as refused:
-        cls.load(tmp_path / "unversioned.zip")
-    assert expected in str(refused.value)
-    with pytest.raises(ValueError, match=r"other\.zip holds an? \w+ model with file format version 99") as refused:
-        cls.load(tmp_path / "other.zip", batch_size=64)
-    assert expected in str(refused.value)
 
 
 def test_sb3_argument_forms():

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from robust_options.algos.buffers import CompactDictReplayBuffer, CompactReplayBuffer, MultiTaskReplayBuffer
+from robust_options.algos.common.buffers import CompactDictReplayBuffer, CompactReplayBuffer
+from robust_options.algos.rosac.buffers import MultiTaskReplayBuffer
 from robust_options.envs.rooms import RoomsEnv
 
 
@@ -225,7 +226,7 @@ def test_not_enough_memory_warns_as_sb3_does(monkeypatch):
     """Where psutil is installed (as for SB3's buffers), a buffer that cannot fit warns with SB3's message."""
     from types import SimpleNamespace
 
-    import robust_options.algos.buffers as buffers
+    import robust_options.algos.rosac.buffers as buffers
 
     fake = SimpleNamespace(virtual_memory=lambda: SimpleNamespace(available=1000))
     monkeypatch.setattr(buffers, "psutil", fake)

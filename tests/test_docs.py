@@ -248,7 +248,7 @@ def test_sphinx_roles_resolve_from_the_docstring_s_scope_through_imports():
         "robust_options.algos.rosac.EpsilonGreedyAdversary"
     )
     # an imported name, followed to where it is defined
-    assert roles.resolve(package, rosac, "MultiTaskPolicy") == "robust_options.algos.policies.MultiTaskPolicy"
+    assert roles.resolve(package, rosac, "MultiTaskPolicy") == "robust_options.algos.rosac.policies.MultiTaskPolicy"
     assert roles.resolve(package, rosac, "torch.Generator") == "torch.Generator"  # outside: kept, shown as code
     text = roles.rewrite("see :class:`~robust_options.algos.rosac.PolicySnapshot` and :meth:`learn`", package, rosac)
     assert text == (

@@ -17,8 +17,8 @@ from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from robust_options.algos import ROSAC
-from robust_options.algos.policies import MultiTaskPolicy, ObservationNormalizer
 from robust_options.algos.rosac import PolicySnapshot
+from robust_options.algos.rosac.policies import MultiTaskPolicy, ObservationNormalizer
 from robust_options.envs import Adversary, RandomAdversary, TransformMultiTaskObservation, check_multitask_env
 from rooms_controller import safe_action
 

@@ -233,7 +233,7 @@ def test_the_algorithm_registry_holds_classes_imported_on_first_use():
     from robust_options.algos import ROSAC
 
     rosac = get_algorithm("rosac")
-    assert rosac.cls == "robust_options.algos.rosac:ROSAC" and rosac.algorithm_class() is ROSAC
+    assert rosac.cls == "robust_options.algos.rosac.rosac:ROSAC" and rosac.algorithm_class() is ROSAC
     accepted = rosac.accepted_parameters()
     assert {"deterministic_rollouts", "adversary_epsilon", "learning_rate", "policy_kwargs"} <= accepted
     assert not {"self", "policy", "env", "seed", "verbose"} & accepted

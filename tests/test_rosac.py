@@ -14,8 +14,8 @@ from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import robust_options  # noqa: F401
 from robust_options.algos import PAPER_HYPERPARAMETERS, ROSAC, EpsilonGreedyAdversary, MultiTaskBatch, ROSAC_a
-from robust_options.algos.policies import MultiTaskPolicy
-from robust_options.algos.schedules import schedule_from_data
+from robust_options.algos.common.schedules import schedule_from_data
+from robust_options.algos.rosac.policies import MultiTaskPolicy
 from robust_options.envs import AdversaryContext
 from robust_options.envs.rooms import RoomsEnv
 
@@ -564,7 +564,7 @@ def test_critic_target_stays_in_evaluation_mode():
 
 def test_noise_is_drawn_on_the_generator_s_device_whatever_the_tensor_s():
     """CPU-only check that a CPU generator never meets a tensor of another device in ``th.randn``."""
-    from robust_options.algos.policies import standard_normal
+    from robust_options.algos.common.networks import standard_normal
 
     generator = th.Generator().manual_seed(0)
     before = generator.get_state()
@@ -578,7 +578,7 @@ def test_noise_is_drawn_on_the_generator_s_device_whatever_the_tensor_s():
 def test_the_actor_is_an_sb3_policy_that_predicts_like_the_model(tmp_path):
     from stable_baselines3.common.policies import BasePolicy
 
-    from robust_options.algos.policies import MultiTaskActor
+    from robust_options.algos.rosac.policies import MultiTaskActor
 
     model = small_rosac()
     obs = {"observation": np.random.default_rng(0).uniform(-0.5, 0.5, (6, 2)).astype(np.float32)}

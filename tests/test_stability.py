@@ -16,7 +16,7 @@ from stable_baselines3.common.logger import KVWriter, Logger
 
 import robust_options  # noqa: F401
 from robust_options.algos import ROSAC
-from robust_options.algos.rosac import TRAIN_STATISTICS
+from robust_options.algos.rosac.rosac import TRAIN_STATISTICS
 from robust_options.envs.core import return_bounds
 from robust_options.envs.rooms import RoomsEnv
 from test_rosac import K, hand_batch, small_rosac

@@ -14,15 +14,10 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 import robust_options  # noqa: F401
 from robust_options.algos import ROSAC, ROSAC_a, default_threads, policies
-from robust_options.algos.policies import (
-    MultiTaskCritic,
-    StackedLinear,
-    StackedMLP,
-    _WideLinear,
-    clear_gradients,
-    fast_bf16_available,
-    resolve_precision,
-)
+from robust_options.algos.common.device import fast_bf16_available, resolve_precision
+from robust_options.algos.common.networks import StackedLinear, StackedMLP, _WideLinear
+from robust_options.algos.common.optim import clear_gradients
+from robust_options.algos.rosac.policies import MultiTaskCritic
 from test_rosac import hand_batch, known_value, small_rosac
 
 
@@ -462,7 +457,7 @@ def test_adam_step_takes_optimizer_step_for_pre_hooks_schedulers_and_missing_gra
 
 def test_rosac_trains_bit_for_bit_as_with_optimizer_step(monkeypatch):
     """ROSAC's updates through adam_step end where optimizer.step() would have taken them."""
-    import robust_options.algos.rosac as rosac_module
+    import robust_options.algos.rosac.rosac as rosac_module
 
     lean = small_rosac(learning_starts=50)
     lean.learn(200)

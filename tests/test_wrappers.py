@@ -10,8 +10,8 @@ import pytest
 import torch as th
 
 import robust_options  # registers the envs
-from robust_options.algos.policies import MultiTaskPolicy
 from robust_options.algos.rosac import PolicySnapshot
+from robust_options.algos.rosac.policies import MultiTaskPolicy
 from robust_options.envs import SubtaskMDP
 from robust_options.envs.rooms import RoomsEnv
 

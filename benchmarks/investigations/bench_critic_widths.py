@@ -31,7 +31,7 @@ import torch as th
 
 import robust_options
 from robust_options._io import write_report
-from robust_options.algos.policies import MultiTaskCritic
+from robust_options.algos.rosac.policies import MultiTaskCritic
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # benchmarks/, for _machine

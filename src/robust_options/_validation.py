@@ -288,6 +288,13 @@ def check_saved_model(path: Any, class_name: str, format_version: int | None = N
         saved = class_name if policy_module.startswith("robust_options") and class_name != "SAC" else "SAC"
     if saved != class_name:
         raise ValueError(f"path: {shown} holds a {saved} model, not a {class_name} one; load it with {saved}.load")
+    moved = _missing_modules(data)
+    if moved:
+        raise ValueError(
+            f"path: {shown} was saved by an earlier release of robust-options: it names {', '.join(moved)}, which "
+            "this release no longer has (the algorithms moved into per-algorithm packages); retrain the model, "
+            "or load it with the release that saved it"
+        )
     if format_version is not None and data.get("format_version") != format_version:
         found = data.get("format_version")
         found_text = "no format version (an earlier format)" if found is None else f"file format version {found!r}"
@@ -296,6 +303,26 @@ def check_saved_model(path: Any, class_name: str, format_version: int | None = N
             f"reads format version {format_version} only; retrain the model, or load it with the robust-options "
             "release that saved it"
         )
+
+
+def _missing_modules(data: dict[str, Any]) -> list[str]:
+    """The robust_options modules that a saved model's pickled entries name and that do not exist (any more)."""
+    import importlib.util
+
+    named = {
+        str(value["__module__"])
+        for value in data.values()
+        if isinstance(value, dict) and ":serialized:" in value and isinstance(value.get("__module__"), str)
+    }
+    missing = []
+    for module in sorted(name for name in named if name == "robust_options" or name.startswith("robust_options.")):
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except ImportError:  # a parent package is gone too
+            found = False
+        if not found:
+            missing.append(module)
+    return missing
 
 
 def check_finite_parameters(module: Any, path: Any) -> None:

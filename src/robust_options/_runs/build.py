@@ -27,7 +27,7 @@ from robust_options._runs.checkpoints import load_checkpoint
 from robust_options._runs.config import SHORT_ENV_NAMES, RunConfig, code_version, learning_rate_schedule, resolve_env_id
 from robust_options._runs.errors import RunConfigError, RunFolderError
 from robust_options._runs.folder import Checkpoint, RunFolder
-from robust_options.algos.policies import default_threads, fast_bf16_available
+from robust_options.algos.common.device import default_threads, fast_bf16_available
 from robust_options.algos.registry import AlgorithmSpec, get_algorithm
 from robust_options.envs.core import get_multitask_env
 from robust_options.eval.evaluate import default_task_length

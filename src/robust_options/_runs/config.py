@@ -15,7 +15,7 @@ from typing import Any
 import robust_options
 from robust_options._runs.errors import RunConfigError
 from robust_options._validation import MAX_STEPS, integer, positive_int
-from robust_options.algos.schedules import schedule_from_data
+from robust_options.algos.common.schedules import schedule_from_data
 from robust_options.envs import registry as env_registry
 from robust_options.envs.registry import SHORT_ENV_NAMES
 
@@ -143,7 +143,7 @@ def resolve_env_id(name: str) -> str:
 
 def learning_rate_schedule(value: Any) -> Any:
     """A ``learning_rate`` as the algorithms take it: a number as it is, a schedule written as data
-    (:func:`robust_options.algos.schedules.schedule_from_data`) as SB3's ``LinearSchedule``."""
+    (:func:`robust_options.algos.common.schedules.schedule_from_data`) as SB3's ``LinearSchedule``."""
     try:
         return schedule_from_data(value)
     except (TypeError, ValueError) as error:

@@ -169,7 +169,7 @@ def get_algorithm(name: str) -> AlgorithmSpec:
 def _make_sac(env: Any, *, seed: int | None = None, verbose: int = 0, **kwargs: Any) -> Any:
     from stable_baselines3 import SAC
 
-    from robust_options.algos.buffers import CompactDictReplayBuffer
+    from robust_options.algos.common.buffers import CompactDictReplayBuffer
 
     # SB3's own DictReplayBuffer pickles all buffer_size rows into every checkpoint (8.7 GB on
     # F1/10th, however few were written); this one only the rows written.
@@ -203,7 +203,7 @@ register_algorithm(
 def _paper_defaults(module: str, table: str) -> dict[str, dict[str, Any]]:
     """A per-env hyperparameter table of ``module`` (the one the algorithm resolves itself), in
     ``make``'s terms: the policy's options (``net_arch``, and ROSAC's ``POLICY_DEFAULTS``) in ``policy_kwargs``."""
-    from robust_options.algos.rosac import POLICY_DEFAULTS
+    from robust_options.algos.rosac.rosac import POLICY_DEFAULTS
 
     values_by_env = getattr(importlib.import_module(f"robust_options.algos.{module}"), table)
     return {
@@ -218,7 +218,7 @@ def _paper_defaults(module: str, table: str) -> dict[str, dict[str, Any]]:
 for _name, _module, _cls, _policy, _table, _description in (
     (
         "rosac",
-        "rosac",
+        "rosac.rosac",
         "ROSAC",
         "MultiTaskPolicy",
         "DEFAULT_HYPERPARAMETERS",
@@ -226,7 +226,7 @@ for _name, _module, _cls, _policy, _table, _description in (
     ),
     (
         "rosac_a",
-        "rosac",
+        "rosac.rosac",
         "ROSAC_a",
         "MultiTaskPolicy",
         "DEFAULT_HYPERPARAMETERS",
@@ -234,7 +234,7 @@ for _name, _module, _cls, _policy, _table, _description in (
     ),
     (
         "arosac",
-        "arosac",
+        "arosac.arosac",
         "AROSAC",
         "MultiTaskPolicy",
         "AROSAC_HYPERPARAMETERS",
@@ -243,7 +243,7 @@ for _name, _module, _cls, _policy, _table, _description in (
     ),
     (
         "dagger",
-        "arosac",
+        "arosac.arosac",
         "DAGGER",
         "MultiTaskPolicy",
         "AROSAC_HYPERPARAMETERS",
@@ -251,7 +251,7 @@ for _name, _module, _cls, _policy, _table, _description in (
     ),
     (
         "naive",
-        "arosac",
+        "arosac.arosac",
         "NAIVE",
         "MultiTaskPolicy",
         "AROSAC_HYPERPARAMETERS",

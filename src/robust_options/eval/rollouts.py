@@ -14,7 +14,7 @@ Sampled actions (``deterministic=False``) too: each episode draws its action noi
 torch generator, seeded from its reset seed (:func:`episode_generator`), so an episode's actions
 are the same whatever the batch size or slot. A policy with ``sample_with_generators(batch,
 generators)`` (or a model holding one as ``policy``: ROSAC's and AROSAC's
-:class:`~robust_options.algos.policies.MultiTaskPolicy`) samples the whole batch in one pass with
+:class:`~robust_options.algos.rosac.policies.MultiTaskPolicy`) samples the whole batch in one pass with
 each row's noise from its episode's generator, drawn on the CPU, so the numbers are the same on
 every device; any other policy is called one row at a time under its episode's torch random state
 (exact on the CPU; a policy on a GPU samples from the GPU's own generator).

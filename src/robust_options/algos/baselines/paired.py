@@ -48,7 +48,7 @@ from robust_options._validation import (
     probability,
 )
 from robust_options.algos.baselines.base import GameAlgorithm
-from robust_options.algos.policies import LOG_STD_MAX, LOG_STD_MIN, StackedLinear, StackedMLP
+from robust_options.algos.common.networks import LOG_STD_MAX, LOG_STD_MIN, StackedLinear, StackedMLP
 from robust_options.envs.core import get_multitask_env, parse_task
 
 __all__ = [

@@ -11,7 +11,7 @@ Pieces:
 * :class:`SubtaskWeights`: one subtask's actor, critics and target critics as plain numpy arrays,
   in ``torch.nn.Linear`` layout (``weight (out, in)``, ``bias (out,)``). They move between an SB3
   ``SACPolicy`` (:func:`sac_weights`, :func:`load_sac_weights`) and slice ``sigma`` of the stacked
-  :class:`~robust_options.algos.policies.MultiTaskPolicy` (:func:`multitask_weights`,
+  :class:`~robust_options.algos.rosac.policies.MultiTaskPolicy` (:func:`multitask_weights`,
   :func:`load_multitask_weights`), whose stacked layers hold the same matrices transposed.
 * :class:`FrozenValue`: the previous iteration's value estimate
   ``V~(o, k) = min_i Q_targ_i(o, a~; k) - alpha_k log pi_k(a~ | o)``, built from a
@@ -49,15 +49,11 @@ from torch import nn
 from torch.nn import functional as F
 
 from robust_options._validation import subtask_index
-from robust_options.algos.buffers import FiniteRows, WrittenRowsPickle
-from robust_options.algos.policies import (
-    PRECISIONS,
-    MultiTaskPolicy,
-    StackedLinear,
-    check_precision,
-    clear_gradients,
-    resolve_precision,
-)
+from robust_options.algos.common.buffers import FiniteRows, WrittenRowsPickle
+from robust_options.algos.common.device import PRECISIONS, check_precision, resolve_precision
+from robust_options.algos.common.networks import StackedLinear
+from robust_options.algos.common.optim import clear_gradients
+from robust_options.algos.rosac.policies import MultiTaskPolicy
 from robust_options.envs.core import get_multitask_env
 from robust_options.envs.wrappers import SubtaskMDP
 
@@ -130,7 +126,7 @@ class SubtaskSAC(SAC):
       SB3 computes the critics' weight gradients there too, and the critic's next ``zero_grad``
       throws them away; on F1/10th they are two products over the 1,083 inputs of the critics'
       first layers;
-    * gradients are cleared by :func:`~robust_options.algos.policies.clear_gradients`, which sets
+    * gradients are cleared by :func:`~robust_options.algos.common.optim.clear_gradients`, which sets
       them to ``None`` as ``zero_grad()`` does, without its bookkeeping;
     * the Polyak average is two multi-tensor operations over all target tensors, the per-element
       multiply and add of SB3's ``polyak_update``.
@@ -142,7 +138,7 @@ class SubtaskSAC(SAC):
             observation: F1/10th's 1,081 LiDAR ranges): ``"fp32"`` (default) or ``"bf16"``
             (:class:`MixedPrecisionLinear`; weights, gradients, Adam's state, the other layers,
             losses and targets stay float32). Acting and evaluation are always float32. Resolve
-            ``"auto"`` first (:func:`~robust_options.algos.policies.resolve_precision`).
+            ``"auto"`` first (:func:`~robust_options.algos.common.device.resolve_precision`).
         random_steps: act uniformly at random for the first this many steps, while training from
             ``learning_starts`` on (``None``: SB3's rule, random until ``learning_starts``). The
             authors' SAC acts at random for its first ``start_steps`` and updates from
@@ -569,7 +565,7 @@ class TrainerConfig:
             ``learning_starts``; :class:`SubtaskSAC`).
         precision: of the SACs' first layers while training, as asked (``"auto"``, ``"fp32"`` or
             ``"bf16"``); each :class:`SubtaskTrainer` resolves it on the CPU it trains on
-            (:func:`~robust_options.algos.policies.resolve_precision`).
+            (:func:`~robust_options.algos.common.device.resolve_precision`).
     """
 
     bonus: str

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import copy
 import math
-import os
 from collections.abc import Callable, Sequence
 from typing import Any, cast
 
@@ -39,225 +38,24 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_flattened_obs_dim, preprocess_obs
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
-from torch.autograd.graph import increment_version
-from torch.optim import optimizer as torch_optimizer
 
 from robust_options._validation import boolean, layer_sizes, non_negative, positive, positive_int, probability
+from robust_options.algos.common.device import PRECISIONS, check_precision
+from robust_options.algos.common.networks import (
+    LOG_STD_MAX,
+    LOG_STD_MIN,
+    StackedLinear,
+    StackedMLP,
+    gaussian_sample,
+    mark_parameters_changed,
+    standard_normal,
+    wide_linear,
+)
 
-__all__ = [
-    "PRECISIONS",
-    "MultiTaskActor",
-    "MultiTaskCritic",
-    "MultiTaskPolicy",
-    "ObservationNormalizer",
-    "StackedLinear",
-    "StackedMLP",
-    "check_precision",
-    "clear_gradients",
-    "default_threads",
-    "fast_bf16_available",
-    "resolve_precision",
-    "standard_normal",
-]
+__all__ = ["MultiTaskActor", "MultiTaskCritic", "MultiTaskPolicy", "ObservationNormalizer", "check_multitask_spaces"]
 
-# Matmul precision of the first layers while training: float32, or bfloat16 with float32 weights.
-PRECISIONS: dict[str, th.dtype] = {"fp32": th.float32, "bf16": th.bfloat16}
 
-LOG_STD_MIN = -20.0
-LOG_STD_MAX = 2.0
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
-
-
-class StackedLinear(nn.Module):
-    """``S`` independent linear layers applied to ``(S, N, in)`` inputs in one batched matmul.
-
-    Initialised like ``torch.nn.Linear`` (uniform in ``+-1/sqrt(in)``), each stack on its own.
-    """
-
-    def __init__(self, stacks: int, in_features: int, out_features: int) -> None:
-        super().__init__()
-        self.stacks, self.in_features, self.out_features = stacks, in_features, out_features
-        bound = 1.0 / math.sqrt(in_features) if in_features > 0 else 0.0
-        self.weight = nn.Parameter(th.empty(stacks, in_features, out_features).uniform_(-bound, bound))
-        self.bias = nn.Parameter(th.empty(stacks, 1, out_features).uniform_(-bound, bound))
-
-    compute_dtype: th.dtype | None = None  # set on first layers while training in bfloat16
-    _cast: tuple[int, th.dtype, th.Tensor] | None = None
-
-    def forward(self, x: th.Tensor) -> th.Tensor:
-        """``(S, N, in) -> (S, N, out)``."""
-        if self.compute_dtype is None:
-            if self.out_features == 1:
-                return self._column(x)
-            return th.baddbmm(self.bias, x, self.weight)
-        return wide_linear(self, x)
-
-    def _column(self, x: th.Tensor) -> th.Tensor:
-        """One output feature (the critics' last layer) as a product and a sum, not a batched matmul.
-
-        Torch's CPU ``baddbmm`` with one output column takes a slow path: on Rooms' ``(6, 100, 64)``
-        critic outputs it took 2.5 times as long as the multiply-and-sum of the same arithmetic
-        forward, 1.3 times with backward (``docs/rosac.md``, "Acting and the optimiser step").
-        """
-        return (x * self.weight.transpose(1, 2)).sum(dim=-1, keepdim=True) + self.bias
-
-    def compute_weight(self) -> th.Tensor:
-        """The weight in the compute dtype, cast once per weight version (an update bumps it)."""
-        dtype = self.compute_dtype
-        if dtype is None or dtype == self.weight.dtype:
-            return self.weight
-        version = self.weight._version
-        if self._cast is None or self._cast[0] != version or self._cast[1] != dtype:
-            with th.no_grad():
-                self._cast = (version, dtype, self.weight.detach().to(dtype))
-        return self._cast[2]
-
-    def extra_repr(self) -> str:
-        return f"stacks={self.stacks}, in_features={self.in_features}, out_features={self.out_features}"
-
-
-def _mark_parameters_changed(optimizer: th.optim.Optimizer, args: Any, kwargs: Any) -> None:
-    """Bump the version counter of every parameter ``optimizer`` has just stepped.
-
-    Fused Adam writes the parameters in one kernel that leaves their version counters alone, and
-    :meth:`StackedLinear.compute_weight` reads the counter to know when its bfloat16 copy is stale:
-    without this, bf16 training multiplied by the initial first-layer weights forever.
-    """
-    increment_version([p for group in optimizer.param_groups for p in group["params"]])
-
-
-class _WideLinear(th.autograd.Function):
-    """``[x, a] W + b`` for ``R`` stacks of networks reading the same ``x``, without copying ``x`` R times.
-
-    ``x (K, N, d)`` is shared by the ``R`` blocks of ``K`` stacks of ``weight (R * K, d + A, h)``
-    (the critics: R = n_critics; the actor: R = 1, A = 0); ``a (K, N, A)`` is the action part.
-    ``x W_s`` multiplies in the dtype of ``low`` (a cast of ``weight``: bfloat16 or the weight
-    itself), everything else in float32. Backward writes the weight gradient into one fresh tensor
-    (no zero-filled slice gradients) and computes only the gradients that are needed.
-    """
-
-    @staticmethod
-    def forward(ctx, x, actions, weight, bias, low, repeats):
-        k, n, d = x.shape
-        x_low = x.to(low.dtype)
-        out = th.empty(repeats * k, n, weight.shape[-1], dtype=weight.dtype, device=weight.device)
-        for r in range(repeats):
-            out[r * k : (r + 1) * k] = th.bmm(x_low, low[r * k : (r + 1) * k, :d])
-        out += bias
-        a_rep = None
-        if actions is not None:
-            a_rep = actions.unsqueeze(0).expand(repeats, *actions.shape).reshape(repeats * k, n, -1)
-            out.baddbmm_(a_rep, weight[:, d:])
-        ctx.save_for_backward(x_low, a_rep, weight)
-        ctx.repeats, ctx.x_dtype = repeats, x.dtype
-        return out
-
-    @staticmethod
-    def backward(ctx, grad):
-        x_low, a_rep, weight = ctx.saved_tensors
-        repeats, (k, n, d) = ctx.repeats, x_low.shape
-        need_x, need_a, need_w, need_b = ctx.needs_input_grad[:4]
-        grad_x = grad_a = grad_w = grad_b = None
-        if need_w:
-            grad_w = th.empty_like(weight)
-            grad_low = grad.to(x_low.dtype)
-            x_t = x_low.transpose(1, 2)
-            for r in range(repeats):
-                grad_w[r * k : (r + 1) * k, :d] = th.bmm(x_t, grad_low[r * k : (r + 1) * k])
-            if a_rep is not None:
-                grad_w[:, d:] = th.bmm(a_rep.transpose(1, 2), grad)
-        if need_b:
-            grad_b = grad.sum(dim=1, keepdim=True)
-        if need_a:
-            grad_a = th.bmm(grad, weight[:, d:].transpose(1, 2)).view(repeats, k, n, -1).sum(dim=0)
-        if need_x:
-            w_t = weight[:, :d].transpose(1, 2)
-            grad_x = sum(th.bmm(grad[r * k : (r + 1) * k], w_t[r * k : (r + 1) * k]) for r in range(repeats))
-            grad_x = grad_x.to(ctx.x_dtype)
-        return grad_x, grad_a, grad_w, grad_b, None, None
-
-
-def wide_linear(layer: StackedLinear, x: th.Tensor, actions: th.Tensor | None = None, repeats: int = 1) -> th.Tensor:
-    """``layer`` on ``[x, actions]`` for ``repeats`` blocks of stacks sharing ``x`` (see :class:`_WideLinear`)."""
-    return _WideLinear.apply(x, actions, layer.weight, layer.bias, layer.compute_weight(), repeats)
-
-
-class StackedMLP(nn.Module):
-    """``S`` independent MLPs (same shape) evaluated together on ``(S, N, in)`` inputs.
-
-    With ``layer_norm``, each hidden layer's output is normalised over its features (a
-    parameter-free ``LayerNorm``: no per-stack scale or shift) before the activation. That bounds
-    every hidden feature, so a critic's output can only grow through its last layer's weights.
-    """
-
-    def __init__(
-        self,
-        stacks: int,
-        in_features: int,
-        hidden: list[int],
-        out_features: int | None,
-        activation_fn: type[nn.Module],
-        layer_norm: bool = False,
-    ) -> None:
-        super().__init__()
-        layers: list[nn.Module] = []
-        width = in_features
-        for size in hidden:
-            layers.append(StackedLinear(stacks, width, size))
-            if layer_norm:
-                layers.append(nn.LayerNorm(size, elementwise_affine=False))
-            layers.append(activation_fn())
-            width = size
-        if out_features is not None:
-            layers.append(StackedLinear(stacks, width, out_features))
-            width = out_features
-        self.net = nn.Sequential(*layers)
-        self.out_features = width
-
-    def first_layer(self) -> nn.Module | None:
-        """The layer that reads the input (``None`` for an empty MLP)."""
-        return next(iter(self.net._modules.values()), None)
-
-    def forward(self, x: th.Tensor, start: int = 0) -> th.Tensor:
-        """``(S, N, in) -> (S, N, out)``, from layer ``start`` on (the critics apply their first layer themselves).
-
-        The layers are run one after another here, not through ``nn.Sequential`` and each module's
-        ``__call__``: on Rooms' small networks the per-call overhead, not the arithmetic, is the
-        cost of an update. Forward hooks on the layers are therefore not run.
-        """
-        for layer in tuple(self.net._modules.values())[start:]:
-            if isinstance(layer, StackedLinear):
-                x = layer.forward(x)
-            elif type(layer) is nn.ReLU and not layer.inplace:
-                x = th.relu(x)
-            elif type(layer) is nn.Tanh:
-                x = th.tanh(x)
-            elif type(layer) is nn.LayerNorm and layer.weight is None:
-                x = nn.functional.layer_norm(x, layer.normalized_shape, eps=layer.eps)
-            else:
-                x = layer(x)
-        return x
-
-
-def standard_normal(shape: th.Size | tuple[int, ...], like: th.Tensor, generator: th.Generator | None) -> th.Tensor:
-    """Standard normal noise of ``shape`` with ``like``'s dtype and device, drawn from ``generator``.
-
-    The noise is drawn on the generator's own device and then moved, so a CPU generator serves a
-    policy on any device (torch refuses a CPU generator for a CUDA tensor) and a seed gives the same
-    numbers on every device. Without a generator, torch's default one for ``like``'s device is used.
-    """
-    if generator is None:
-        return th.randn(shape, dtype=like.dtype, device=like.device)
-    noise = th.randn(shape, generator=generator, dtype=like.dtype, device=generator.device)
-    return noise.to(like.device)
-
-
-def _gaussian_sample(
-    mean: th.Tensor, log_std: th.Tensor, generator: th.Generator | None = None
-) -> tuple[th.Tensor, th.Tensor]:
-    """The standard noise and the reparametrised pre-squash sample ``mean + std * noise``."""
-    noise = standard_normal(mean.shape, mean, generator)
-    return noise, mean + log_std.exp() * noise
 
 
 class ObservationNormalizer(nn.Module):
@@ -413,7 +211,7 @@ class MultiTaskActor(BasePolicy):
     ) -> tuple[th.Tensor, th.Tensor]:
         """A reparametrised sample in ``[-1, 1]`` and its log-probability: ``(K, N, A)``, ``(K, N)``."""
         mean, log_std = self.distribution(features)
-        noise, gaussian = _gaussian_sample(mean, log_std, generator)
+        noise, gaussian = gaussian_sample(mean, log_std, generator)
         log_prob = (-0.5 * noise.pow(2) - log_std - _LOG_SQRT_2PI).sum(-1)
         # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), stable for large |u|.
         log_prob = log_prob - (2.0 * (math.log(2.0) - gaussian - nn.functional.softplus(-2.0 * gaussian))).sum(-1)
@@ -426,7 +224,7 @@ class MultiTaskActor(BasePolicy):
             return th.tanh(self.mu(latent))
         # The sample of action_log_prob (the same draw) without its log-probability, which acting
         # does not use: on Rooms' small networks every operation counts.
-        return th.tanh(_gaussian_sample(*self._heads(latent))[1])
+        return th.tanh(gaussian_sample(*self._heads(latent))[1])
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         stacked, subtask = self.route(observation)
@@ -643,7 +441,7 @@ class MultiTaskPolicy(BasePolicy):
         else:
             self.critic.optimizer = make_optimizer(self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
         for optimizer in (self.actor.optimizer, self.critic.optimizer):
-            optimizer.register_step_post_hook(_mark_parameters_changed)
+            optimizer.register_step_post_hook(mark_parameters_changed)
         self.set_training_mode(False)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -883,159 +681,6 @@ class MultiTaskPolicy(BasePolicy):
     def forward(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         """Actions in ``[-1, 1]`` for a batch of Dict observations, each from its subtask's actor."""
         return self._predict(observation, deterministic=deterministic)
-
-
-def clear_gradients(optimizer: th.optim.Optimizer) -> None:
-    """``optimizer.zero_grad()`` (``set_to_none=True``) without its profiler scope and checks.
-
-    The same effect, every gradient of the optimiser's parameters set to ``None``; on Rooms'
-    small networks ``zero_grad``'s bookkeeping costs more than the step it prepares.
-    """
-    for group in optimizer.param_groups:
-        for param in group["params"]:
-            param.grad = None
-
-
-def adam_step(optimizer: th.optim.Optimizer) -> None:
-    """``optimizer.step()``; a plain fused Adam goes straight to its kernel.
-
-    The same kernel, arguments and state updates as ``torch.optim.Adam(fused=True).step()``, bit for
-    bit (``tests/test_throughput.py``), without the step's bookkeeping around it (a profiler scope,
-    the hook and grad-mode wrappers, state initialisation, grouping the tensors by device and
-    dtype): on Rooms' small networks that bookkeeping cost about as much as the kernel, about a
-    twentieth of an update for ROSAC's two steps. The optimiser's step post-hooks still run.
-    Anything else takes ``optimizer.step()``: another optimiser or a subclass, options the kernel
-    call here does not pass (AMSGrad, ``maximize``, decoupled weight decay, tensor learning rates
-    or betas, several parameter groups), step pre-hooks or global hooks, a replaced ``step``
-    (a torch LR scheduler's), a parameter without gradient or state (the first step), mixed
-    devices or dtypes.
-    """
-    kernel: Callable[..., None] | None = getattr(th, "_fused_adam_", None)
-    plan = _fused_adam_arguments(optimizer) if kernel is not None else None
-    if kernel is None or plan is None:
-        optimizer.step()
-        return
-    params, grads, exp_avgs, exp_avg_sqs, steps, options = plan
-    with th.no_grad():
-        th._foreach_add_(steps, 1)
-        kernel(params, grads, exp_avgs, exp_avg_sqs, [], steps, **options, grad_scale=None, found_inf=None)
-    for hook in tuple(optimizer._optimizer_step_post_hooks.values()):
-        hook(optimizer, (), {})
-
-
-def _fused_adam_arguments(optimizer: th.optim.Optimizer) -> tuple[Any, ...] | None:
-    """The arguments of :func:`adam_step`'s kernel call for ``optimizer``, or ``None`` where it does not apply."""
-    if type(optimizer) is not th.optim.Adam or "step" in optimizer.__dict__ or len(optimizer.param_groups) != 1:
-        return None
-    group = optimizer.param_groups[0]
-    lr, (beta1, beta2) = group["lr"], group["betas"]
-    if (
-        not group.get("fused")
-        or group["amsgrad"]
-        or group["maximize"]
-        or group["differentiable"]
-        or group["capturable"]
-        or group.get("decoupled_weight_decay", False)
-        or not all(type(value) is float for value in (lr, beta1, beta2))
-        or optimizer._optimizer_step_pre_hooks
-        or torch_optimizer._global_optimizer_pre_hooks
-        or torch_optimizer._global_optimizer_post_hooks
-    ):
-        return None
-    params = group["params"]
-    first = params[0]
-    state = optimizer.state
-    grads, exp_avgs, exp_avg_sqs, steps = [], [], [], []
-    for param in params:
-        grad, param_state = param.grad, state.get(param)
-        if grad is None or grad.is_sparse or not param_state:
-            return None
-        if param.dtype != first.dtype or param.device != first.device:
-            return None
-        grads.append(grad)
-        exp_avgs.append(param_state["exp_avg"])
-        exp_avg_sqs.append(param_state["exp_avg_sq"])
-        steps.append(param_state["step"])
-    options = dict(
-        amsgrad=False,
-        lr=lr,
-        beta1=beta1,
-        beta2=beta2,
-        weight_decay=group["weight_decay"],
-        eps=group["eps"],
-        maximize=False,
-    )
-    return params, grads, exp_avgs, exp_avg_sqs, steps, options
-
-
-def default_threads() -> int:
-    """The number of CPUs this process may use: its CPU affinity, capped by a cgroup CPU quota.
-
-    torch's own default is the machine's physical cores, which oversubscribes a container limited
-    to fewer (``docker --cpus``, Kubernetes limits) and ignores ``taskset``. Give this to
-    ``torch.set_num_threads`` for one training process that should use every core it has.
-    """
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cpus = os.cpu_count() or 1
-    try:
-        with open("/sys/fs/cgroup/cpu.max") as file:  # cgroup v2: "<quota> <period>" or "max <period>"
-            quota, period = file.read().split()[:2]
-        if quota != "max":
-            cpus = min(cpus, max(1, int(int(quota) // int(period))))
-    except (OSError, ValueError):
-        pass
-    return max(1, cpus)
-
-
-def fast_bf16_available(device: th.device | str = "cpu") -> bool:
-    """Whether ``device`` multiplies bfloat16 matrices natively (CUDA with bf16, or a CPU with AVX512-BF16/AMX).
-
-    On a CPU without those instructions, oneDNN emulates bfloat16 and it is slower than float32,
-    so ``precision="auto"`` stays float32 there. CPU flags are read from ``/proc/cpuinfo`` (Linux);
-    elsewhere this answers False.
-    """
-    device = th.device(device)
-    if device.type == "cuda":
-        return bool(th.cuda.is_available() and th.cuda.is_bf16_supported())
-    if device.type != "cpu" or not th.backends.mkldnn.is_available():
-        return False
-    try:
-        with open("/proc/cpuinfo") as file:
-            flags = next((line.split(":", 1)[1].split() for line in file if line.startswith("flags")), [])
-    except OSError:
-        return False
-    return "avx512_bf16" in flags or "amx_bf16" in flags
-
-
-def check_precision(precision: Any, name: str = "precision", *, resolved: bool = False) -> str:
-    """``precision`` if it is ``"auto"``, ``"fp32"`` or ``"bf16"`` (``resolved``: not ``"auto"``), else ValueError."""
-    allowed = tuple(PRECISIONS) if resolved else ("auto", *PRECISIONS)
-    if precision not in allowed:
-        hint = " (resolve 'auto' first: resolve_precision)" if resolved and precision == "auto" else ""
-        raise ValueError(f"{name} must be one of {', '.join(map(repr, allowed))}, got {precision!r}{hint}")
-    return str(precision)
-
-
-def resolve_precision(precision: str, device: th.device | str, features_dim: int) -> str:
-    """``"fp32"`` or ``"bf16"`` for a requested ``precision`` (``"auto"``, ``"fp32"``, ``"bf16"``).
-
-    ``"auto"`` takes bfloat16 where it is fast (:func:`fast_bf16_available`) and the observation is
-    wide enough for the first layers to dominate the update (at least 256 features, as F1/10th's
-    1,081 LiDAR ranges; on Rooms' 2 features the casts would cost more than they save). An explicit
-    ``"bf16"`` where it is not fast still works, slowly, with a warning.
-    """
-    if check_precision(precision) == "auto":
-        return "bf16" if features_dim >= 256 and fast_bf16_available(device) else "fp32"
-    if precision == "bf16" and not fast_bf16_available(device):
-        import warnings
-
-        warnings.warn(
-            f"precision='bf16': {device} has no fast bfloat16 matmul; it will be emulated (slower than fp32)",
-            stacklevel=3,
-        )
-    return precision
 
 
 def check_multitask_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:

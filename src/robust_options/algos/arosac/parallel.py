@@ -1,7 +1,7 @@
 """Where the per-subtask trainings of an AROSAC iteration run: in-process, local processes, or Ray.
 
 Every backend runs the same :class:`SubtaskWorker`: a long-lived holder of some subtasks'
-:class:`~robust_options.algos.subtask_training.SubtaskTrainer` (one SB3 SAC, replay buffer
+:class:`~robust_options.algos.arosac.subtask_training.SubtaskTrainer` (one SB3 SAC, replay buffer
 included, per subtask). Subtask ``k`` always lives on worker ``k % n_workers``, so its replay
 buffer and optimiser state stay where they are for the whole run and are never shipped. What
 travels:
@@ -51,7 +51,7 @@ import numpy as np
 import torch as th
 
 from robust_options._validation import positive_int
-from robust_options.algos.subtask_training import (
+from robust_options.algos.arosac.subtask_training import (
     FrozenValue,
     PolicySpec,
     SubtaskTrainer,

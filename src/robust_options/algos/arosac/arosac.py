@@ -6,10 +6,10 @@ Each iteration of :class:`AROSAC`:
    (``V~(o, k) = min_i Q_targ_i(o, a~; k) - alpha_k log pi_k(a~ | o)``, ``a~ ~ pi_k``);
 2. trains every subtask's SAC for ``steps_per_iteration`` steps on its subtask MDP ``M_sigma^V~``
    (:class:`~robust_options.envs.wrappers.SubtaskMDP`), all subtasks in parallel
-   (:mod:`robust_options.algos.parallel`): an episode ends at completion, paying the env's reward
+   (:mod:`robust_options.algos.arosac.parallel`): an episode ends at completion, paying the env's reward
    (completion bonus B included) plus ``gamma * min over allowed sigma' of V~(s''_sigma', sigma')``,
    or at a crash, and is truncated at the subtask time limit;
-3. copies the trained weights into the stacked :class:`~robust_options.algos.policies.MultiTaskPolicy`
+3. copies the trained weights into the stacked :class:`~robust_options.algos.rosac.policies.MultiTaskPolicy`
    (so ``predict``, V~, save/load and the evaluation code work as for ROSAC), then runs
    ``n_rollouts`` whole-task rollouts of the options against a uniformly random adversary and
    adds the state where each subtask started to that subtask's initial-state set D (DAgger
@@ -88,17 +88,18 @@ from robust_options._validation import (
 )
 from robust_options._validation import seed as seed_check
 from robust_options._validation import target_entropy as target_entropy_check
-from robust_options.algos.parallel import BACKENDS, Backend, RayBackend, make_backend
-from robust_options.algos.policies import MultiTaskPolicy, check_multitask_spaces, check_precision
-from robust_options.algos.rosac import GENERIC_HYPERPARAMETERS as ROSAC_GENERIC_HYPERPARAMETERS
-from robust_options.algos.rosac import PAPER_HYPERPARAMETERS, env_id
-from robust_options.algos.subtask_training import (
+from robust_options.algos.arosac.parallel import BACKENDS, Backend, RayBackend, make_backend
+from robust_options.algos.arosac.subtask_training import (
     PolicySpec,
     TrainerConfig,
     load_multitask_weights,
     multitask_weights,
     value_payload,
 )
+from robust_options.algos.common.device import check_precision
+from robust_options.algos.rosac.policies import MultiTaskPolicy, check_multitask_spaces
+from robust_options.algos.rosac.rosac import GENERIC_HYPERPARAMETERS as ROSAC_GENERIC_HYPERPARAMETERS
+from robust_options.algos.rosac.rosac import PAPER_HYPERPARAMETERS, env_id
 from robust_options.envs.core import get_multitask_env, require_naive_start
 from robust_options.eval.rollouts import EnvPool, EpisodeRequest, run_episodes
 
@@ -117,8 +118,9 @@ AROSAC_HYPERPARAMETERS: dict[str, dict[str, Any]] = {
 GENERIC_HYPERPARAMETERS: dict[str, Any] = {key: ROSAC_GENERIC_HYPERPARAMETERS[key] for key in _SETTINGS}
 
 #: The layout of the files AROSAC, DAGGER and NAIVE save (recorded in each as ``format_version``);
-#: ``load`` refuses a file of another. Raise it whenever a saved attribute changes meaning or goes.
-FORMAT_VERSION = 1
+#: ``load`` refuses a file of another. Raise it whenever a saved attribute changes meaning or goes, or a
+#: pickled class path changes (2: the classes moved into ``robust_options.algos.arosac`` and ``rosac``).
+FORMAT_VERSION = 2
 
 # Roles in the seed derivation, so no two uses of the base seed share a stream.
 _SEED_SAC_INIT, _SEED_TRAIN, _SEED_ROLLOUT = 0, 1, 2
@@ -265,7 +267,7 @@ class AROSAC(BaseAlgorithm):
             one CPU, ``min(K, cluster CPUs)`` for Ray, 1 for ``"sequential"``). Results do not
             depend on it.
         backend: ``"process"`` (local processes), ``"ray"`` (a Ray cluster) or ``"sequential"``
-            (in this process); see :mod:`robust_options.algos.parallel`.
+            (in this process); see :mod:`robust_options.algos.arosac.parallel`.
         n_rollouts: whole-task rollouts against a random adversary after each iteration, whose
             subtask start states grow D (paper: 100).
         initial_state_mix: probability that a subtask MDP's reset draws from D (paper: 0.75).
@@ -308,11 +310,11 @@ class AROSAC(BaseAlgorithm):
             subtask's SAC trains: ``"fp32"`` (default), ``"bf16"`` (float32 weights, gradients,
             optimiser state, losses and targets; acting is always float32) or ``"auto"`` (bf16 where
             the worker's CPU multiplies bfloat16 natively and the observation has at least 256
-            features, else fp32; see :func:`~robust_options.algos.policies.resolve_precision`).
+            features, else fp32; see :func:`~robust_options.algos.common.device.resolve_precision`).
             Each worker resolves ``"auto"`` on its own CPU, so on a mixed Ray cluster ``"fp32"``
             keeps the results independent of where a subtask trains (``docs/arosac.md``, Precision).
         ray_address: the Ray cluster for ``backend="ray"`` (``None``: see
-            :class:`~robust_options.algos.parallel.RayBackend`).
+            :class:`~robust_options.algos.arosac.parallel.RayBackend`).
         policy_kwargs: ``net_arch`` (default: the paper's hidden sizes for the env),
             ``activation_fn``, ``n_critics``, ``optimizer_class``, ``optimizer_kwargs`` (each
             subtask SAC's optimiser).
@@ -325,7 +327,7 @@ class AROSAC(BaseAlgorithm):
     workers (now, or when they start), so ``CheckpointCallback(save_replay_buffer=True)`` works;
     ``replay_buffer`` is a handle to them (``None`` before the workers start).
 
-    Settings: :attr:`config` (a :class:`~robust_options.algos.subtask_training.TrainerConfig`) is where
+    Settings: :attr:`config` (a :class:`~robust_options.algos.arosac.subtask_training.TrainerConfig`) is where
     the subtask SACs' settings are: ``model.config.batch_size``, ``model.config.gamma``,
     ``model.config.mix`` (``initial_state_mix``) and so on; its network fields come from
     ``policy_kwargs``. :meth:`trainer_config` is that config at the current iteration's learning rate.

@@ -16,7 +16,7 @@ changes, both in one place each:
   ``1 - adversary_epsilon``, uniform otherwise. ``adversary_epsilon = 1`` is the paper's ROSAC_a.
 
 Every gradient step updates every subtask on its own ``batch_size`` rows (balanced sampling; see
-:mod:`robust_options.algos.buffers`), and where the env offers per-subtask functions (Rooms), each
+:mod:`robust_options.algos.rosac.buffers`), and where the env offers per-subtask functions (Rooms), each
 stored step trains every subtask (relabelling). Everything else (``learn``, callbacks, logger,
 ``save``/``load``, ``progress_bar``) is SB3's.
 
@@ -64,18 +64,11 @@ from robust_options._validation import (
     probability,
 )
 from robust_options._validation import target_entropy as check_target_entropy
-from robust_options.algos.buffers import MultiTaskBatch, MultiTaskReplayBuffer
-from robust_options.algos.policies import (
-    MultiTaskActor,
-    MultiTaskCritic,
-    MultiTaskPolicy,
-    adam_step,
-    check_multitask_spaces,
-    check_precision,
-    clear_gradients,
-    resolve_precision,
-)
-from robust_options.algos.schedules import schedule_from_data
+from robust_options.algos.common.device import check_precision, resolve_precision
+from robust_options.algos.common.optim import adam_step, clear_gradients
+from robust_options.algos.common.schedules import schedule_from_data
+from robust_options.algos.rosac.buffers import MultiTaskBatch, MultiTaskReplayBuffer
+from robust_options.algos.rosac.policies import MultiTaskActor, MultiTaskCritic, MultiTaskPolicy, check_multitask_spaces
 from robust_options.envs.core import Adversary, AdversaryContext, return_bounds
 from robust_options.envs.game import OptionsView, StagewiseGame
 from robust_options.envs.registry import EnvTable
@@ -217,6 +210,12 @@ class EpsilonGreedyAdversary(Adversary):
         return f"EpsilonGreedyAdversary(epsilon={self.epsilon})"
 
 
+#: The layout of the files ROSAC and ROSAC_a save (recorded in each as ``format_version``); ``load``
+#: refuses a file of another. Raise it whenever a saved attribute or a pickled class path changes
+#: (2: the classes moved into ``robust_options.algos.rosac``; files before it record none).
+FORMAT_VERSION = 2
+
+
 class _FileMarker:
     """An entry in ROSAC's zips: SB3's own ``SAC.load`` finds no such attribute on a SAC and refuses the file.
 
@@ -225,7 +224,7 @@ class _FileMarker:
     """
 
     def state_dict(self) -> dict[str, Any]:
-        return {"format_version": th.ones(1)}
+        return {"format_version": th.tensor([float(FORMAT_VERSION)])}
 
     def load_state_dict(self, state: dict[str, Any], strict: bool = True) -> None:
         return None
@@ -247,7 +246,7 @@ class ROSAC(OffPolicyAlgorithm):
             with the stability study's departures; on Rooms 1e-2 decayed linearly to 1e-3 over the
             first half of each ``learn`` call's steps), else SB3's SAC default (so do
             ``batch_size``, ``learning_starts``, ``ent_coef`` and ``subtask_timeouts``). A
-            schedule may be written as data (:mod:`robust_options.algos.schedules`).
+            schedule may be written as data (:mod:`robust_options.algos.common.schedules`).
         batch_size: **per subtask**: a gradient step uses ``K * batch_size`` rows.
         learning_starts: SB3's; ``None`` as ``learning_rate``.
         ent_coef: a float, ``"auto"``/``"auto_<init>"`` (tuned per subtask, towards
@@ -262,7 +261,7 @@ class ROSAC(OffPolicyAlgorithm):
         precision: matmul precision of the first layers while training: ``"auto"`` (default):
             bf16 where the device multiplies bfloat16 natively and the observation has at least
             256 features (F1/10th), else fp32 (see
-            :func:`~robust_options.algos.policies.resolve_precision`); ``"fp32"``; or ``"bf16"``
+            :func:`~robust_options.algos.common.device.resolve_precision`); ``"fp32"``; or ``"bf16"``
             (float32 weights, gradients, optimiser state, losses and targets; only the products
             with the wide observation are bfloat16). Acting is always float32. On F1/10th bf16
             learns as float32 does, and faster (``docs/rosac.md``, Precision, has the figures).
@@ -985,16 +984,17 @@ class ROSAC(OffPolicyAlgorithm):
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
         """SB3's ``save``, recording the class so that ``load`` refuses another algorithm's file."""
         self.robust_options_class = type(self).__name__
+        self.format_version = FORMAT_VERSION
         super().save(path, exclude=exclude, include=include)
 
     @classmethod
     def load(cls, path: Any, env: GymEnv | None = None, device: th.device | str = "auto", **kwargs: Any):  # type: ignore[override]
-        """SB3's ``load``, refusing another algorithm's file; with ``env``, its multi-task structure is re-read.
+        """SB3's ``load``, refusing another algorithm's file or format; with ``env``, its structure is re-read.
 
         SB3's ``load`` restores the saved env's successors and relabelling functions over what the
         constructor read from ``env``; training on ``env`` needs its own.
         """
-        check_saved_model(path, cls.__name__)
+        check_saved_model(path, cls.__name__, format_version=FORMAT_VERSION)
         model = super().load(path, env=env, device=device, **kwargs)
         check_finite_parameters(model.policy, path)
         if model.env is not None:
