@@ -432,6 +432,39 @@ def _start_pool(workers: int, mp_context: str | None, arrays: tuple) -> ProcessP
     return pool
 
 
+def _check_mp_context(mp_context: str | None) -> None:
+    """``ValueError`` unless ``mp_context`` is a start method of this platform or ``None``."""
+    if mp_context is not None and mp_context not in multiprocessing.get_all_start_methods():
+        raise ValueError(
+            f"mp_context must be one of {multiprocessing.get_all_start_methods()} or None, got {mp_context!r}"
+        )
+
+
+def _solve_subtasks(
+    problem: tuple[Any, list[np.ndarray], float, list[np.ndarray]],
+    stepped: np.ndarray,
+    extended: np.ndarray,
+    remaining: int | None,
+    max_policy_rounds: int,
+    pool: ProcessPoolExecutor | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One outer iteration's subtask solves, each from its first Bellman step ``stepped[:, k]``.
+
+    ``problem`` is ``(transitions, rewards, gamma, finals)``; ``remaining`` the Bellman steps left per
+    subtask (``None``: solve exactly). Returns the new ``(S, K)`` values and the steps each took.
+    """
+    transitions, rewards, gamma, finals = problem
+    jobs = [
+        (k, np.ascontiguousarray(stepped[:, k]), extended[finals[k], k], remaining, max_policy_rounds)
+        for k in range(stepped.shape[1])
+    ]
+    if pool is None:
+        solved = [_run_subtask(transitions, rewards, gamma, finals, *job) for job in jobs]
+    else:
+        solved = [future.result() for future in [pool.submit(_worker_solve, *job) for job in jobs]]
+    return np.stack([w for w, _ in solved], axis=1), np.array([taken for _, taken in solved], dtype=np.int64)
+
+
 def async_value_iteration(
     mdp: FiniteMultiTaskMDP,
     *,
@@ -475,10 +508,7 @@ def async_value_iteration(
     inner_steps = positive_int(inner_steps, "inner_steps", allow_none=True)
     max_policy_rounds = positive_int(max_policy_rounds, "max_policy_rounds")
     n_workers = positive_int(n_workers, "n_workers")
-    if mp_context is not None and mp_context not in multiprocessing.get_all_start_methods():
-        raise ValueError(
-            f"mp_context must be one of {multiprocessing.get_all_start_methods()} or None, got {mp_context!r}"
-        )
+    _check_mp_context(mp_context)
 
     rewards = [np.ascontiguousarray(mdp.rewards[k].T) for k in range(model.K)]  # (A, S) per subtask
     finals = [np.flatnonzero(mdp.final[k]) for k in range(model.K)]
@@ -513,18 +543,10 @@ def async_value_iteration(
                 inner.append(np.ones(model.K, dtype=np.int64))
                 continue
             solve_start = time.perf_counter()
-            jobs = [
-                (k, np.ascontiguousarray(stepped[:, k]), extended[finals[k], k], remaining, max_policy_rounds)
-                for k in range(model.K)
-            ]
-            if pool is None:
-                solved = [_run_subtask(transitions, rewards, model.gamma, finals, *job) for job in jobs]
-            else:
-                futures = [pool.submit(_worker_solve, *job) for job in jobs]
-                solved = [future.result() for future in futures]
+            problem = (transitions, rewards, model.gamma, finals)
+            values, taken = _solve_subtasks(problem, stepped, extended, remaining, max_policy_rounds, pool)
             subtask_seconds += time.perf_counter() - solve_start
-            values = np.stack([w for w, _ in solved], axis=1)
-            inner.append(np.array([1 + taken for _, taken in solved], dtype=np.int64))
+            inner.append(1 + taken)
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
@@ -811,6 +833,27 @@ def _row_cdf(matrix: sp.csr_matrix) -> np.ndarray:
     return padded[1:] - offsets
 
 
+def _start_configurations(mdp: FiniteMultiTaskMDP, starts: str) -> tuple[np.ndarray, np.ndarray]:
+    """The ``(subtask, state)`` pairs episodes restart from and their probabilities (``starts``: see below)."""
+    if starts == "uniform":
+        subtasks, states = np.nonzero(mdp.nonfinal)
+        pairs = np.stack([subtasks, states], axis=1).astype(np.int64)
+        return pairs, np.full(len(pairs), 1.0 / len(pairs))
+    if starts == "initial":
+        states = np.flatnonzero(mdp.initial_distribution > 0)
+        pairs = np.stack([np.full(len(states), mdp.initial_subtask), states], axis=1).astype(np.int64)
+        return pairs, mdp.initial_distribution[states]
+    raise ValueError(f"starts must be 'uniform' or 'initial', got {starts!r}")
+
+
+def _q_residual(model: _Model, state_q: np.ndarray) -> float:
+    """``||H(Q) - Q||_inf`` over the non-final pairs, exact from the model (``state_q``: ``(A, S, K)``)."""
+    extended, _ = model.extend(state_q.max(axis=0))
+    difference = np.abs(model.q(extended) - state_q)
+    difference[:, model.final_states, model.final_subtasks] = 0.0
+    return float(difference.max())
+
+
 def robust_q_learning(
     mdp: FiniteMultiTaskMDP,
     n_steps: int,
@@ -860,16 +903,7 @@ def robust_q_learning(
     probability(epsilon, "epsilon")
     probability(adversary_epsilon, "adversary_epsilon")
     episode_length = positive_int(episode_length, "episode_length", allow_none=True)
-    if starts == "uniform":
-        subtasks, states = np.nonzero(mdp.nonfinal)
-        start_pairs = np.stack([subtasks, states], axis=1).astype(np.int64)
-        start_weights = np.full(len(start_pairs), 1.0 / len(start_pairs))
-    elif starts == "initial":
-        states = np.flatnonzero(mdp.initial_distribution > 0)
-        start_pairs = np.stack([np.full(len(states), mdp.initial_subtask), states], axis=1).astype(np.int64)
-        start_weights = mdp.initial_distribution[states]
-    else:
-        raise ValueError(f"starts must be 'uniform' or 'initial', got {starts!r}")
+    start_pairs, start_weights = _start_configurations(mdp, starts)
 
     transitions = sp.csr_matrix(model.P)
     transitions.eliminate_zeros()
@@ -910,16 +944,11 @@ def robust_q_learning(
         done += count
 
     state_q = np.ascontiguousarray(q.transpose(2, 1, 0))  # (A, S, K)
-    state_values = state_q.max(axis=0)
-    extended, _ = model.extend(state_values)
-    target = model.q(extended)
-    difference = np.abs(target - state_q)
-    difference[:, model.final_states, model.final_subtasks] = 0.0
     return model.package(
         "robust_q_learning",
         state_q,
         iterations=n_steps,
-        residual=float(difference.max()),
+        residual=_q_residual(model, state_q),
         residuals=np.zeros(0),
         converged=False,
         visits=visits,

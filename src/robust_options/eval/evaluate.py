@@ -325,20 +325,9 @@ def evaluate(
     seed = non_negative_int(seed, "seed")
     name, adversary = _resolve_adversary(adversary, adversary_kwargs)
     owns_pool = not isinstance(env, EnvPool)
-    if wrapper is not None and not owns_pool:
-        raise ValueError("wrapper cannot be given with an EnvPool (its copies are already built): wrap in its factory")
-    if wrapper is not None and not callable(wrapper):
-        raise TypeError(f"wrapper must be a callable env -> wrapped env, got {type(wrapper).__name__}")
-    pool = EnvPool.from_env(env, env_kwargs=env_kwargs, lift_episode_cap=lift_episode_cap)
-    if wrapper is not None:
-        pool = _wrapped_pool(pool, wrapper)
-    try:
-        policy = _checked_policy(policy, pool.envs[0], wrapper, pool.env_id)
-    except Exception:
-        if owns_pool:
-            pool.close()
-        raise
+    pool, policy = _evaluation_pool(policy, env, env_kwargs, lift_episode_cap, wrapper)
     multitask = pool.multitask
+    tasks = None
     if isinstance(adversary, ExhaustiveAdversary):
         # Refuse a too-large task space before any episode is run.
         tasks = adversary.tasks(multitask.successors, length, multitask.initial_subtask)
@@ -358,12 +347,7 @@ def evaluate(
     )
     try:
         with _torch_settings(seed, not deterministic, torch_threads):
-            if isinstance(adversary, ExhaustiveAdversary):
-                tally, fields = _exhaustive(job, tasks)
-            elif isinstance(adversary, MCTSAdversary):
-                tally, fields = _mcts(job, adversary)
-            else:
-                tally, fields = _per_step(job, adversary)
+            tally, fields = _play(job, adversary, tasks)
     finally:
         if owns_pool:
             pool.close()
@@ -377,6 +361,42 @@ def evaluate(
         deterministic=job.deterministic,
         wall_time_s=time.perf_counter() - started,
     )
+
+
+def _play(job: _EvalJob, adversary: Any, tasks: Any) -> _PathOutcome:
+    """``job`` played against ``adversary`` (``tasks``: the exhaustive adversary's task list)."""
+    if isinstance(adversary, ExhaustiveAdversary):
+        return _exhaustive(job, tasks)
+    if isinstance(adversary, MCTSAdversary):
+        return _mcts(job, adversary)
+    return _per_step(job, adversary)
+
+
+def _evaluation_pool(
+    policy: Any,
+    env: str | gym.Env | Callable[[], gym.Env] | EnvPool,
+    env_kwargs: Mapping[str, Any] | None,
+    lift_episode_cap: bool,
+    wrapper: Callable[[gym.Env], gym.Env] | None,
+) -> tuple[EnvPool, Any]:
+    """The pool :func:`evaluate` steps (``env``'s own when it is one) and the policy checked against it.
+
+    A pool built here is closed again if the policy does not fit it.
+    """
+    owns_pool = not isinstance(env, EnvPool)
+    if wrapper is not None and not owns_pool:
+        raise ValueError("wrapper cannot be given with an EnvPool (its copies are already built): wrap in its factory")
+    if wrapper is not None and not callable(wrapper):
+        raise TypeError(f"wrapper must be a callable env -> wrapped env, got {type(wrapper).__name__}")
+    pool = EnvPool.from_env(env, env_kwargs=env_kwargs, lift_episode_cap=lift_episode_cap)
+    if wrapper is not None:
+        pool = _wrapped_pool(pool, wrapper)
+    try:
+        return pool, _checked_policy(policy, pool.envs[0], wrapper, pool.env_id)
+    except Exception:
+        if owns_pool:
+            pool.close()
+        raise
 
 
 def _wrap(wrapper: Callable[[gym.Env], gym.Env], env: gym.Env) -> gym.Env:
