@@ -1,9 +1,13 @@
 """Test-wide settings."""
 
+import os
+
 import pytest
 import torch
 
-# Small networks on two contended threads run many times slower than on one (CI has 2 cores).
+# Small networks on two contended threads run many times slower than on one (CI has 2 cores); the
+# variable reaches train_run (default_threads) and the CLI's subprocesses too.
+os.environ["OMP_NUM_THREADS"] = "1"
 torch.set_num_threads(1)
 
 

@@ -227,7 +227,7 @@ def test_the_site_builds_strictly(tmp_path):
     api = (tmp_path / "site" / "api" / "index.html").read_text(encoding="utf-8")
     # The docstrings' Sphinx roles became links (docs/_ext/sphinx_roles.py), none is printed as written.
     assert not re.search(r":(class|func|meth|attr|mod|data|exc|obj):", api)
-    link = r'<a class="autorefs autorefs-internal"[^>]*href="#robust_options\.algos\.rosac\.PolicySnapshot"'
+    link = r'<a class="autorefs autorefs-internal"[^>]*href="#robust_options\.algos\.rosac\.rosac\.PolicySnapshot"'
     assert re.search(link, api)
     assert len(re.findall(r'class="autorefs autorefs-internal"', api)) > 200
     assert "_init_setup_model" not in api  # SB3's private constructor argument is no part of the API
@@ -242,17 +242,19 @@ def test_sphinx_roles_resolve_from_the_docstring_s_scope_through_imports():
     finally:
         sys.path.pop(0)
     package = griffe.load("robust_options", search_paths=[str(DOCS.parent / "src")])
-    rosac = package["algos.rosac.ROSAC"]
+    rosac = package["algos.rosac.rosac.ROSAC"]
     # a class named from a method of another class in the same module
     assert roles.resolve(package, rosac["exploration_adversary"], "EpsilonGreedyAdversary") == (
-        "robust_options.algos.rosac.EpsilonGreedyAdversary"
+        "robust_options.algos.rosac.rosac.EpsilonGreedyAdversary"
     )
     # an imported name, followed to where it is defined
     assert roles.resolve(package, rosac, "MultiTaskPolicy") == "robust_options.algos.rosac.policies.MultiTaskPolicy"
     assert roles.resolve(package, rosac, "torch.Generator") == "torch.Generator"  # outside: kept, shown as code
-    text = roles.rewrite("see :class:`~robust_options.algos.rosac.PolicySnapshot` and :meth:`learn`", package, rosac)
+    text = roles.rewrite(
+        "see :class:`~robust_options.algos.rosac.rosac.PolicySnapshot` and :meth:`learn`", package, rosac
+    )
     assert text == (
-        'see <autoref identifier="robust_options.algos.rosac.PolicySnapshot" optional><code>PolicySnapshot</code>'
-        '</autoref> and <autoref identifier="robust_options.algos.rosac.ROSAC.learn" optional><code>learn</code>'
-        "</autoref>"
+        'see <autoref identifier="robust_options.algos.rosac.rosac.PolicySnapshot" optional><code>PolicySnapshot'
+        '</code></autoref> and <autoref identifier="robust_options.algos.rosac.rosac.ROSAC.learn" optional><code>'
+        "learn</code></autoref>"
     )

@@ -82,6 +82,7 @@ def test_set_logger(tmp_path, model_class, monkeypatch):
     model.set_logger(new_logger)
     model.learn(steps(model_class, 32))
     assert len(model.logger.output_formats) == 3
+    new_logger.close()  # its CSV file, which a later test's garbage collection would report as unclosed
     os.environ.pop("SB3_LOGDIR", None)
 
 

@@ -32,7 +32,7 @@ hand-chosen NAIVE distribution (``env.unwrapped.sample_naive_initial_state(subta
 ``reset(options={"initial_state": s})`` pins a start state.
 
 ``V`` is either an object with ``candidate_values(candidate_observations, generator) -> (K,)``
-(the protocol of :class:`robust_options.algos.rosac.PolicySnapshot`; ``generator`` is a
+(the protocol of :class:`robust_options.algos.rosac.rosac.PolicySnapshot`; ``generator`` is a
 ``torch.Generator`` for the sampled action inside V~) or a plain callable
 ``V(candidate_observations) -> (K,)``.
 

@@ -14,11 +14,13 @@ PRECISIONS: dict[str, th.dtype] = {"fp32": th.float32, "bf16": th.bfloat16}
 
 
 def default_threads() -> int:
-    """The number of CPUs this process may use: its CPU affinity, capped by a cgroup CPU quota.
+    """The number of CPUs this process may use: its CPU affinity, capped by a cgroup CPU quota and
+    by ``OMP_NUM_THREADS`` where that is set to a positive number.
 
     torch's own default is the machine's physical cores, which oversubscribes a container limited
     to fewer (``docker --cpus``, Kubernetes limits) and ignores ``taskset``. Give this to
-    ``torch.set_num_threads`` for one training process that should use every core it has.
+    ``torch.set_num_threads`` for one training process that should use every core it has; a user
+    who set ``OMP_NUM_THREADS`` (as torch, numpy and MKL read it) keeps that limit.
     """
     try:
         cpus = len(os.sched_getaffinity(0))
@@ -31,6 +33,9 @@ def default_threads() -> int:
             cpus = min(cpus, max(1, int(int(quota) // int(period))))
     except (OSError, ValueError):
         pass
+    requested = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if requested.isdigit() and int(requested) > 0:
+        cpus = min(cpus, int(requested))
     return max(1, cpus)
 
 
