@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -51,6 +52,10 @@ def test_list_shows_the_registry_and_envs(capsys):
     assert "sac" in out
     for short, env_id in SHORT_ENV_NAMES.items():
         assert short in out and env_id in out
+    # one column: every name, however long (f110_obstacle_testing), is padded to the same width
+    rows = [line for line in out.splitlines() if line.startswith("  ")]
+    second_column = {re.match(r"  \S+ +", line).end() for line in rows}
+    assert len(second_column) == 1, second_column
 
 
 def test_parse_assignment():

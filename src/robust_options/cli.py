@@ -391,13 +391,15 @@ def _list(args: argparse.Namespace) -> int:
 
     import robust_options  # noqa: F401
 
+    algorithms = sorted(_algorithms().items())
+    width = max(len(name) for name in [*dict(algorithms), *SHORT_ENV_NAMES])  # one column for both tables
     print("algorithms:")
-    for name, spec in sorted(_algorithms().items()):
-        print(f"  {name:<12} {spec.description}")
+    for name, spec in algorithms:
+        print(f"  {name:<{width}} {spec.description}")
     print("environments:")
     for short, env_id in SHORT_ENV_NAMES.items():
         state = "" if env_id in gym.registry else "  (not registered)"
-        print(f"  {short:<12} {env_id}{state}")
+        print(f"  {short:<{width}} {env_id}{state}")
     return 0
 
 
