@@ -13,10 +13,12 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 import robust_options  # noqa: F401
-from robust_options.algos import ROSAC, ROSAC_a, default_threads, policies
+from robust_options.algos import ROSAC, ROSAC_a, default_threads
+from robust_options.algos.common import optim
 from robust_options.algos.common.device import fast_bf16_available, resolve_precision
 from robust_options.algos.common.networks import StackedLinear, StackedMLP, _WideLinear
 from robust_options.algos.common.optim import clear_gradients
+from robust_options.algos.rosac import policies
 from robust_options.algos.rosac.policies import MultiTaskCritic
 from test_rosac import hand_batch, known_value, small_rosac
 
@@ -398,10 +400,10 @@ def test_adam_step_is_torch_s_fused_adam_bit_for_bit(weight_decay):
     hook_calls = []
     optimizer.register_step_post_hook(lambda opt, args, kwargs: hook_calls.append(opt))
     taken = []
-    original = policies._fused_adam_arguments
+    original = optim._fused_adam_arguments
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(
-            policies, "_fused_adam_arguments", lambda opt: taken.append(original(opt) is not None) or original(opt)
+            optim, "_fused_adam_arguments", lambda opt: taken.append(original(opt) is not None) or original(opt)
         )
         for step in range(6):
             if step == 3:  # SB3 sets the learning rate of every group before each update
@@ -411,7 +413,7 @@ def test_adam_step_is_torch_s_fused_adam_bit_for_bit(weight_decay):
             for params, grad in ((ours, grads), (theirs, grads)):
                 for param, g in zip(params, grad, strict=True):
                     param.grad = g.clone()
-            policies.adam_step(optimizer)
+            optim.adam_step(optimizer)
             reference.step()
     assert taken == [False] + [True] * 5  # the first step initialises the state through torch
     assert len(hook_calls) == 6  # the post-hooks (the policy's bf16 cast invalidation) always run
@@ -431,9 +433,9 @@ def test_adam_step_leaves_every_other_adam_to_optimizer_step(options):
         for params in (ours, theirs):
             for param in params:
                 param.grad = th.ones_like(param)
-        policies.adam_step(optimizer)
+        optim.adam_step(optimizer)
         reference.step()
-        assert policies._fused_adam_arguments(optimizer) is None
+        assert optim._fused_adam_arguments(optimizer) is None
     for param, want in zip(ours, theirs, strict=True):
         assert th.equal(param, want)
 
@@ -443,16 +445,16 @@ def test_adam_step_takes_optimizer_step_for_pre_hooks_schedulers_and_missing_gra
     for param in ours:
         param.grad = th.ones_like(param)
     optimizer.step()  # state initialised: the kernel path applies
-    assert policies._fused_adam_arguments(optimizer) is not None
+    assert optim._fused_adam_arguments(optimizer) is not None
     handle = optimizer.register_step_pre_hook(lambda opt, args, kwargs: None)
-    assert policies._fused_adam_arguments(optimizer) is None
+    assert optim._fused_adam_arguments(optimizer) is None
     handle.remove()
     ours[1].grad = None
-    assert policies._fused_adam_arguments(optimizer) is None
+    assert optim._fused_adam_arguments(optimizer) is None
     ours[1].grad = th.ones_like(ours[1])
     th.optim.lr_scheduler.StepLR(optimizer, step_size=1)  # wraps optimizer.step to count its calls
-    assert policies._fused_adam_arguments(optimizer) is None
-    assert policies._fused_adam_arguments(th.optim.SGD(ours, lr=0.1)) is None
+    assert optim._fused_adam_arguments(optimizer) is None
+    assert optim._fused_adam_arguments(th.optim.SGD(ours, lr=0.1)) is None
 
 
 def test_rosac_trains_bit_for_bit_as_with_optimizer_step(monkeypatch):
