@@ -14,9 +14,10 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 import robust_options  # noqa: F401
 from robust_options.algos import ROSAC, ROSAC_a, default_threads
-from robust_options.algos.common import optim
+from robust_options.algos.common import _fast, optim
+from robust_options.algos.common._fast import _WideLinear
 from robust_options.algos.common.device import fast_bf16_available, resolve_precision
-from robust_options.algos.common.networks import StackedLinear, StackedMLP, _WideLinear
+from robust_options.algos.common.networks import StackedLinear, StackedMLP
 from robust_options.algos.common.optim import clear_gradients
 from robust_options.algos.rosac import policies
 from robust_options.algos.rosac.policies import MultiTaskCritic
@@ -400,10 +401,10 @@ def test_adam_step_is_torch_s_fused_adam_bit_for_bit(weight_decay):
     hook_calls = []
     optimizer.register_step_post_hook(lambda opt, args, kwargs: hook_calls.append(opt))
     taken = []
-    original = optim._fused_adam_arguments
+    original = _fast._fused_adam_arguments
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(
-            optim, "_fused_adam_arguments", lambda opt: taken.append(original(opt) is not None) or original(opt)
+            _fast, "_fused_adam_arguments", lambda opt: taken.append(original(opt) is not None) or original(opt)
         )
         for step in range(6):
             if step == 3:  # SB3 sets the learning rate of every group before each update
@@ -435,7 +436,7 @@ def test_adam_step_leaves_every_other_adam_to_optimizer_step(options):
                 param.grad = th.ones_like(param)
         optim.adam_step(optimizer)
         reference.step()
-        assert optim._fused_adam_arguments(optimizer) is None
+        assert _fast._fused_adam_arguments(optimizer) is None
     for param, want in zip(ours, theirs, strict=True):
         assert th.equal(param, want)
 
@@ -445,16 +446,16 @@ def test_adam_step_takes_optimizer_step_for_pre_hooks_schedulers_and_missing_gra
     for param in ours:
         param.grad = th.ones_like(param)
     optimizer.step()  # state initialised: the kernel path applies
-    assert optim._fused_adam_arguments(optimizer) is not None
+    assert _fast._fused_adam_arguments(optimizer) is not None
     handle = optimizer.register_step_pre_hook(lambda opt, args, kwargs: None)
-    assert optim._fused_adam_arguments(optimizer) is None
+    assert _fast._fused_adam_arguments(optimizer) is None
     handle.remove()
     ours[1].grad = None
-    assert optim._fused_adam_arguments(optimizer) is None
+    assert _fast._fused_adam_arguments(optimizer) is None
     ours[1].grad = th.ones_like(ours[1])
     th.optim.lr_scheduler.StepLR(optimizer, step_size=1)  # wraps optimizer.step to count its calls
-    assert optim._fused_adam_arguments(optimizer) is None
-    assert optim._fused_adam_arguments(th.optim.SGD(ours, lr=0.1)) is None
+    assert _fast._fused_adam_arguments(optimizer) is None
+    assert _fast._fused_adam_arguments(th.optim.SGD(ours, lr=0.1)) is None
 
 
 def test_rosac_trains_bit_for_bit_as_with_optimizer_step(monkeypatch):

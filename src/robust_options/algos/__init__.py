@@ -1,5 +1,8 @@
 """Learning algorithms for robust options, and the registry the CLI and benchmarks use.
 
+``set_fast_path(False)`` sends training down its plain path of public torch and SB3 calls
+(``fast_path_enabled()`` says which is on; :mod:`robust_options.algos.common._fast`).
+
 Names are imported on first use, so that ``robust_options.algos.tabular`` (numpy and scipy only)
 loads without torch and Stable-Baselines3, e.g. in its worker processes.
 """
@@ -17,6 +20,8 @@ _EXPORTS = {
     "MultiTaskReplayBuffer": "rosac.buffers",
     "MultiTaskPolicy": "rosac.policies",
     "default_threads": "common.device",
+    "fast_path_enabled": "common._fast",
+    "set_fast_path": "common._fast",
     "DEFAULT_HYPERPARAMETERS": "rosac.rosac",
     "PAPER_HYPERPARAMETERS": "rosac.rosac",
     "ROSAC": "rosac.rosac",

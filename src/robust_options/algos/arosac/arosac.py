@@ -339,6 +339,7 @@ class AROSAC(BaseAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MultiTaskPolicy": MultiTaskPolicy}
     policy: MultiTaskPolicy
+    _env_factory: EnvFactory | None
     #: the completion reward of the subtask MDPs: "robust" (+ gamma * min V~) or "plain".
     completion_bonus: ClassVar[str] = "robust"
     #: where subtask MDP episodes start: "env" (D mixed with the env's distribution) or "naive".
@@ -386,27 +387,14 @@ class AROSAC(BaseAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        if not _is_policy(policy):
-            raise TypeError(
-                f"policy must be 'MultiTaskPolicy' or a MultiTaskPolicy subclass (SB3's order: "
-                f"{type(self).__name__}('MultiTaskPolicy', env, ...)), got {policy!r}"
-            )
-        if isinstance(env, VecEnvWrapper):
-            raise ValueError(
-                f"env: {type(self).__name__}'s workers step their own copies of the env outside any VecEnv, so "
-                f"{type(env).__name__} (e.g. VecNormalize) cannot apply; wrap the Gymnasium env instead"
-            )
-        if isinstance(env, VecEnv) and env.num_envs != 1:
-            raise ValueError(
-                f"env: {type(self).__name__} takes one env (its workers make their own), got {env.num_envs}"
-            )
+        self._refuse_policy_and_env(policy, env)
         defaults = AROSAC_HYPERPARAMETERS.get(env_id(env) or "", GENERIC_HYPERPARAMETERS)
         learning_rate = defaults["learning_rate"] if learning_rate is None else learning_rate
         if not callable(learning_rate):
             learning_rate = positive(learning_rate, "learning_rate")  # else a schedule, which SB3 calls
         source = env
         super().__init__(
-            cast("str | type[BasePolicy]", policy),  # _is_policy admitted it
+            cast("str | type[BasePolicy]", policy),  # _refuse_policy_and_env admitted it
             env,
             learning_rate=learning_rate,
             policy_kwargs=policy_kwargs,
@@ -418,24 +406,9 @@ class AROSAC(BaseAlgorithm):
             seed=seed,
             supported_action_spaces=(spaces.Box,),
         )
-        self.steps_per_iteration = positive_int(steps_per_iteration, "steps_per_iteration")
-        self.n_rollouts = positive_int(n_rollouts, "n_rollouts", minimum=0)
-        if self.start_distribution == "naive" and self.n_rollouts:
-            raise ValueError(f"n_rollouts: {type(self).__name__} has no initial-state set D, so it takes no rollouts")
-        if backend not in BACKENDS:
-            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-        self.backend = backend
-        self.n_workers = positive_int(n_workers, "n_workers", allow_none=True)
-        self.ray_address = ray_address
-        self.rollout_deterministic = bool(rollout_deterministic)
-        self.ent_coef_decay = non_negative(ent_coef_decay, "ent_coef_decay")
-        self.min_ent_coef = non_negative(min_ent_coef, "min_ent_coef")
-        self.rollout_max_subtasks = positive_int(rollout_max_subtasks, "rollout_max_subtasks", allow_none=True)
-        self.policy_kwargs = dict(self.policy_kwargs)
-        self.policy_kwargs.setdefault("net_arch", list(defaults["net_arch"]))
-        unknown = set(self.policy_kwargs) - _POLICY_KWARGS
-        if unknown:
-            raise ValueError(f"policy_kwargs: unknown keys {sorted(unknown)}; allowed are {sorted(_POLICY_KWARGS)}")
+        self._set_iterations(steps_per_iteration, n_rollouts, backend, n_workers, ray_address)
+        self._set_rollouts_and_decay(rollout_deterministic, ent_coef_decay, min_ent_coef, rollout_max_subtasks)
+        self._set_policy_kwargs(defaults["net_arch"])
         settings = dict(
             initial_state_mix=initial_state_mix,
             batch_size=defaults["batch_size"] if batch_size is None else batch_size,
@@ -465,7 +438,65 @@ class AROSAC(BaseAlgorithm):
         if self.seed is None:
             self.seed = int(np.random.SeedSequence().generate_state(1)[0])
         self.seed = seed_check(self.seed, "seed", allow_none=True)
-        # Run state (a saved model restores these).
+        self._reset_run_state()
+        if self.env is not None:
+            assert source is not None  # SB3 sets self.env from a given env only
+            check_multitask_spaces(self.observation_space, self.action_space)
+            self._env_factory = EnvFactory.from_env(source)
+            self._check_env()
+        if _init_setup_model:
+            self._setup_model()
+
+    def _refuse_policy_and_env(self, policy: Any, env: Any) -> None:
+        """Refuse a policy other than a MultiTaskPolicy and envs the workers cannot copy (VecEnv wrappers, several)."""
+        if not _is_policy(policy):
+            raise TypeError(
+                f"policy must be 'MultiTaskPolicy' or a MultiTaskPolicy subclass (SB3's order: "
+                f"{type(self).__name__}('MultiTaskPolicy', env, ...)), got {policy!r}"
+            )
+        if isinstance(env, VecEnvWrapper):
+            raise ValueError(
+                f"env: {type(self).__name__}'s workers step their own copies of the env outside any VecEnv, so "
+                f"{type(env).__name__} (e.g. VecNormalize) cannot apply; wrap the Gymnasium env instead"
+            )
+        if isinstance(env, VecEnv) and env.num_envs != 1:
+            raise ValueError(
+                f"env: {type(self).__name__} takes one env (its workers make their own), got {env.num_envs}"
+            )
+
+    def _set_iterations(
+        self, steps_per_iteration: int, n_rollouts: int, backend: str, n_workers: int | None, ray_address: str | None
+    ) -> None:
+        """Check and keep the iteration's size (N steps, D's rollouts) and where the subtasks train."""
+        self.steps_per_iteration = positive_int(steps_per_iteration, "steps_per_iteration")
+        self.n_rollouts = positive_int(n_rollouts, "n_rollouts", minimum=0)
+        if self.start_distribution == "naive" and self.n_rollouts:
+            raise ValueError(f"n_rollouts: {type(self).__name__} has no initial-state set D, so it takes no rollouts")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        self.backend = backend
+        self.n_workers = positive_int(n_workers, "n_workers", allow_none=True)
+        self.ray_address = ray_address
+
+    def _set_rollouts_and_decay(
+        self, rollout_deterministic: bool, ent_coef_decay: float, min_ent_coef: float, rollout_max_subtasks: int | None
+    ) -> None:
+        """Check and keep the D rollouts' options and the entropy coefficient's decay."""
+        self.rollout_deterministic = bool(rollout_deterministic)
+        self.ent_coef_decay = non_negative(ent_coef_decay, "ent_coef_decay")
+        self.min_ent_coef = non_negative(min_ent_coef, "min_ent_coef")
+        self.rollout_max_subtasks = positive_int(rollout_max_subtasks, "rollout_max_subtasks", allow_none=True)
+
+    def _set_policy_kwargs(self, net_arch: list[int]) -> None:
+        """``policy_kwargs`` with the env's default ``net_arch``; refused with keys the subtask SACs do not take."""
+        self.policy_kwargs = dict(self.policy_kwargs)
+        self.policy_kwargs.setdefault("net_arch", list(net_arch))
+        unknown = set(self.policy_kwargs) - _POLICY_KWARGS
+        if unknown:
+            raise ValueError(f"policy_kwargs: unknown keys {sorted(unknown)}; allowed are {sorted(_POLICY_KWARGS)}")
+
+    def _reset_run_state(self) -> None:
+        """The run's state before its first iteration (a saved model restores it) and the process-local state."""
         self.iteration = 0
         #: env steps the current networks were trained on (the last iteration's end).
         self.trained_timesteps = 0
@@ -475,18 +506,10 @@ class AROSAC(BaseAlgorithm):
         self.training_states: list[dict[str, Any] | None] | None = None
         self.iteration_log: list[dict[str, Any]] = []
         self.subtask_names: tuple[str, ...] | None = None
-        # Process-local state, never saved.
         self._backend: Backend | None = None
         self._pending_buffers: list[Any] | None = None  # loaded before the workers started
         self._rollout_pool: Any = None  # an EnvPool of the D rollouts' envs, built on first use
-        self._env_factory: EnvFactory | None = None
-        if self.env is not None:
-            assert source is not None  # SB3 sets self.env from a given env only
-            check_multitask_spaces(self.observation_space, self.action_space)
-            self._env_factory = EnvFactory.from_env(source)
-            self._check_env()
-        if _init_setup_model:
-            self._setup_model()
+        self._env_factory = None
 
     # ------------------------------------------------------------------ structure
     def _check_env(self) -> None:

@@ -49,6 +49,8 @@ from torch import nn
 from torch.nn import functional as F
 
 from robust_options._validation import subtask_index
+from robust_options.algos.common import _fast
+from robust_options.algos.common._fast import fast_path_enabled
 from robust_options.algos.common.buffers import FiniteRows, WrittenRowsPickle
 from robust_options.algos.common.device import PRECISIONS, check_precision, resolve_precision
 from robust_options.algos.common.networks import StackedLinear
@@ -119,8 +121,10 @@ def _first_linear(network: nn.Module) -> tuple[nn.Sequential, int, nn.Linear] | 
 class SubtaskSAC(SAC):
     """SB3's ``SAC`` whose updates compute the same numbers, bit for bit, with less work (each subtask's learner).
 
-    :meth:`train` is SB3's ``SAC.train`` (stable-baselines3 2.x) but for three things that change
-    no number (in float32):
+    :meth:`train` is SB3's ``SAC.train``, called as it is on the plain path
+    (:func:`~robust_options.algos.set_fast_path`). On the fast path (the default) it runs
+    :meth:`_train`, a copy of SB3's (stable-baselines3 2.x) but for three things that change no
+    number (in float32):
 
     * the critics' parameters do not require gradients while the actor's loss is differentiated.
       SB3 computes the critics' weight gradients there too, and the critic's next ``zero_grad``
@@ -129,9 +133,11 @@ class SubtaskSAC(SAC):
     * gradients are cleared by :func:`~robust_options.algos.common.optim.clear_gradients`, which sets
       them to ``None`` as ``zero_grad()`` does, without its bookkeeping;
     * the Polyak average is two multi-tensor operations over all target tensors, the per-element
-      multiply and add of SB3's ``polyak_update``.
+      multiply and add of SB3's ``polyak_update``
+      (:func:`~robust_options.algos.common._fast.polyak_mul_add`).
 
-    ``tests/test_arosac.py`` checks that it trains to the same parameters and logs as SB3's ``SAC``.
+    ``tests/test_arosac.py`` checks that it trains to the same parameters and logs as SB3's ``SAC``,
+    and ``tests/test_fast_path.py`` that both paths do.
 
     Args:
         precision: of the first layers' products while :meth:`train` runs (the ones with the
@@ -177,12 +183,16 @@ class SubtaskSAC(SAC):
         for layer in self.first_layers:
             layer.compute_dtype = None if dtype == th.float32 else dtype
         try:
-            self._train(gradient_steps, batch_size)
+            if fast_path_enabled():
+                self._train(gradient_steps, batch_size)
+            else:
+                super().train(gradient_steps, batch_size)
         finally:  # acting, the values the robust bonus reads and evaluation stay float32
             for layer in self.first_layers:
                 layer.compute_dtype = None
 
     def _train(self, gradient_steps: int, batch_size: int) -> None:
+        """SB3's ``SAC.train`` with less work and the same numbers (the class docstring)."""
         self.policy.set_training_mode(True)
         optimizers = [self.actor.optimizer, self.critic.optimizer]
         if self.ent_coef_optimizer is not None:
@@ -249,10 +259,9 @@ class SubtaskSAC(SAC):
                     param.requires_grad_(True)
 
             if gradient_step % self.target_update_interval == 0:
-                with th.no_grad():
-                    th._foreach_mul_(target_params, 1.0 - self.tau)
-                    th._foreach_add_(target_params, critic_params, alpha=self.tau)
-                    polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+                if not _fast.polyak_mul_add(critic_params, target_params, self.tau):
+                    polyak_update(critic_params, target_params, self.tau)
+                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
 
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")

@@ -48,6 +48,7 @@ from robust_options._validation import (
     probability,
 )
 from robust_options.algos.baselines.base import GameAlgorithm
+from robust_options.algos.common import _fast
 from robust_options.algos.common.networks import LOG_STD_MAX, LOG_STD_MIN, StackedLinear, StackedMLP
 from robust_options.envs.core import get_multitask_env, parse_task
 
@@ -144,9 +145,10 @@ class StackedAdam(th.optim.Optimizer):
     def step(self, active: th.Tensor) -> None:  # type: ignore[override]
         """One Adam step of the ``active`` subtasks' slices.
 
-        The arithmetic is Adam's, element by element, with the inactive slices kept by ``where``;
-        it runs as multi-tensor (``torch._foreach_*``) operations over all parameters at once, since
-        the per-tensor calls on these small networks cost more than the arithmetic.
+        The arithmetic is Adam's, element by element, with the inactive slices kept by ``where``.
+        ``torch.optim.Adam(foreach=True)`` cannot stand in: it keeps one step count per tensor,
+        where each subtask's slice needs its own. On the fast path the element-wise operations run
+        as multi-tensor operations over all parameters at once (:func:`_each`).
         """
         step_increment = active.float()
         for group in self.param_groups:
@@ -165,10 +167,10 @@ class StackedAdam(th.optim.Optimizer):
             exp_avg_sq = [state["exp_avg_sq"] for state in states]
             shapes = [(-1,) + (1,) * (p.dim() - 1) for p in params]
             on = [active.view(shape) for shape in shapes]
-            th._foreach_add_([state["step"] for state in states], [step_increment] * len(states))
-            new_avg = th._foreach_add(th._foreach_mul(exp_avg, beta1), th._foreach_mul(grads, 1 - beta1))
-            new_avg_sq = th._foreach_add(
-                th._foreach_mul(exp_avg_sq, beta2), th._foreach_mul(th._foreach_mul(grads, 1 - beta2), grads)
+            _each("add_", [state["step"] for state in states], [step_increment] * len(states))
+            new_avg = _each("add", _each("mul", exp_avg, beta1), _each("mul", grads, 1 - beta1))
+            new_avg_sq = _each(
+                "add", _each("mul", exp_avg_sq, beta2), _each("mul", _each("mul", grads, 1 - beta2), grads)
             )
             for mask, old, new in zip(on + on, exp_avg + exp_avg_sq, new_avg + new_avg_sq, strict=True):
                 old.copy_(th.where(mask, new, old))
@@ -182,13 +184,25 @@ class StackedAdam(th.optim.Optimizer):
                     corrections[key] = (1 - beta1**steps, 1 - beta2**steps)
                 first.append(corrections[key][0].view(shape))
                 second.append(corrections[key][1].view(shape))
-            m_hat = th._foreach_div(exp_avg, first)
-            v_hat = th._foreach_div(exp_avg_sq, second)
-            updates = th._foreach_div(
-                th._foreach_mul(m_hat, group["lr"]), th._foreach_add(th._foreach_sqrt(v_hat), group["eps"])
-            )
+            m_hat = _each("div", exp_avg, first)
+            v_hat = _each("div", exp_avg_sq, second)
+            updates = _each("div", _each("mul", m_hat, group["lr"]), _each("add", _each("sqrt", v_hat), group["eps"]))
             for p, mask, update in zip(params, on, updates, strict=True):
                 p.sub_(th.where(mask, update, th.zeros_like(p)))
+
+
+def _each(name: str, tensors: list[th.Tensor], *others: Any) -> list[th.Tensor]:
+    """``torch.<name>`` (``Tensor.<name>`` where it ends in ``_``: in place) on each of ``tensors``, with the matching
+    element of each list in ``others`` or the same scalar; on the fast path one multi-tensor operation."""
+    fast = _fast.foreach(name, tensors, *others)
+    if fast is not None:
+        return fast
+    columns = [other if isinstance(other, (list, tuple)) else [other] * len(tensors) for other in others]
+    if name.endswith("_"):
+        for tensor, *arguments in zip(tensors, *columns, strict=True):
+            getattr(tensor, name)(*arguments)
+        return tensors
+    return [getattr(th, name)(tensor, *arguments) for tensor, *arguments in zip(tensors, *columns, strict=True)]
 
 
 class PerSubtaskActorCritic(nn.Module):

@@ -8,11 +8,11 @@ PAIRED's per-subtask actor-critics. The weights are stacked along a leading axis
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import torch as th
 from torch import nn
-from torch.autograd.graph import increment_version
+
+from robust_options.algos.common import _fast
 
 __all__ = [
     "LOG_STD_MAX",
@@ -20,7 +20,6 @@ __all__ = [
     "StackedLinear",
     "StackedMLP",
     "gaussian_sample",
-    "mark_parameters_changed",
     "standard_normal",
     "wide_linear",
 ]
@@ -44,7 +43,6 @@ class StackedLinear(nn.Module):
         self.bias = nn.Parameter(th.empty(stacks, 1, out_features).uniform_(-bound, bound))
 
     compute_dtype: th.dtype | None = None  # set on first layers while training in bfloat16
-    _cast: tuple[int, th.dtype, th.Tensor] | None = None
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         """``(S, N, in) -> (S, N, out)``."""
@@ -57,91 +55,43 @@ class StackedLinear(nn.Module):
     def _column(self, x: th.Tensor) -> th.Tensor:
         """One output feature (the critics' last layer) as a product and a sum, not a batched matmul.
 
-        Torch's CPU ``baddbmm`` with one output column takes a slow path: on Rooms' ``(6, 100, 64)``
-        critic outputs it took 2.5 times as long as the multiply-and-sum of the same arithmetic
-        forward, 1.3 times with backward (``docs/rosac.md``, "Acting and the optimiser step").
+        Torch's CPU ``baddbmm`` with one output column takes a slow path (``docs/rosac.md``,
+        "Acting and the optimiser step", has the measurements).
         """
         return (x * self.weight.transpose(1, 2)).sum(dim=-1, keepdim=True) + self.bias
 
     def compute_weight(self) -> th.Tensor:
-        """The weight in the compute dtype, cast once per weight version (an update bumps it)."""
+        """The weight in the compute dtype: a cast (differentiable on the plain path; kept per version on the fast)."""
         dtype = self.compute_dtype
         if dtype is None or dtype == self.weight.dtype:
             return self.weight
-        version = self.weight._version
-        if self._cast is None or self._cast[0] != version or self._cast[1] != dtype:
-            with th.no_grad():
-                self._cast = (version, dtype, self.weight.detach().to(dtype))
-        return self._cast[2]
+        cast = _fast.cached_cast(self, self.weight, dtype)
+        return self.weight.to(dtype) if cast is None else cast
 
     def extra_repr(self) -> str:
         return f"stacks={self.stacks}, in_features={self.in_features}, out_features={self.out_features}"
 
 
-def mark_parameters_changed(optimizer: th.optim.Optimizer, args: Any, kwargs: Any) -> None:
-    """Bump the version counter of every parameter ``optimizer`` has just stepped.
-
-    Fused Adam writes the parameters in one kernel that leaves their version counters alone, and
-    :meth:`StackedLinear.compute_weight` reads the counter to know when its bfloat16 copy is stale:
-    without this, bf16 training multiplied by the initial first-layer weights forever.
-    """
-    increment_version([p for group in optimizer.param_groups for p in group["params"]])
-
-
-class _WideLinear(th.autograd.Function):
-    """``[x, a] W + b`` for ``R`` stacks of networks reading the same ``x``, without copying ``x`` R times.
-
-    ``x (K, N, d)`` is shared by the ``R`` blocks of ``K`` stacks of ``weight (R * K, d + A, h)``
-    (the critics: R = n_critics; the actor: R = 1, A = 0); ``a (K, N, A)`` is the action part.
-    ``x W_s`` multiplies in the dtype of ``low`` (a cast of ``weight``: bfloat16 or the weight
-    itself), everything else in float32. Backward writes the weight gradient into one fresh tensor
-    (no zero-filled slice gradients) and computes only the gradients that are needed.
-    """
-
-    @staticmethod
-    def forward(ctx, x, actions, weight, bias, low, repeats):
-        k, n, d = x.shape
-        x_low = x.to(low.dtype)
-        out = th.empty(repeats * k, n, weight.shape[-1], dtype=weight.dtype, device=weight.device)
-        for r in range(repeats):
-            out[r * k : (r + 1) * k] = th.bmm(x_low, low[r * k : (r + 1) * k, :d])
-        out += bias
-        a_rep = None
-        if actions is not None:
-            a_rep = actions.unsqueeze(0).expand(repeats, *actions.shape).reshape(repeats * k, n, -1)
-            out.baddbmm_(a_rep, weight[:, d:])
-        ctx.save_for_backward(x_low, a_rep, weight)
-        ctx.repeats, ctx.x_dtype = repeats, x.dtype
-        return out
-
-    @staticmethod
-    def backward(ctx, grad):
-        x_low, a_rep, weight = ctx.saved_tensors
-        repeats, (k, n, d) = ctx.repeats, x_low.shape
-        need_x, need_a, need_w, need_b = ctx.needs_input_grad[:4]
-        grad_x = grad_a = grad_w = grad_b = None
-        if need_w:
-            grad_w = th.empty_like(weight)
-            grad_low = grad.to(x_low.dtype)
-            x_t = x_low.transpose(1, 2)
-            for r in range(repeats):
-                grad_w[r * k : (r + 1) * k, :d] = th.bmm(x_t, grad_low[r * k : (r + 1) * k])
-            if a_rep is not None:
-                grad_w[:, d:] = th.bmm(a_rep.transpose(1, 2), grad)
-        if need_b:
-            grad_b = grad.sum(dim=1, keepdim=True)
-        if need_a:
-            grad_a = th.bmm(grad, weight[:, d:].transpose(1, 2)).view(repeats, k, n, -1).sum(dim=0)
-        if need_x:
-            w_t = weight[:, :d].transpose(1, 2)
-            grad_x = sum(th.bmm(grad[r * k : (r + 1) * k], w_t[r * k : (r + 1) * k]) for r in range(repeats))
-            grad_x = grad_x.to(ctx.x_dtype)
-        return grad_x, grad_a, grad_w, grad_b, None, None
-
-
 def wide_linear(layer: StackedLinear, x: th.Tensor, actions: th.Tensor | None = None, repeats: int = 1) -> th.Tensor:
-    """``layer`` on ``[x, actions]`` for ``repeats`` blocks of stacks sharing ``x`` (see :class:`_WideLinear`)."""
-    return _WideLinear.apply(x, actions, layer.weight, layer.bias, layer.compute_weight(), repeats)
+    """``layer`` on ``[x, actions]`` for ``repeats`` blocks of stacks sharing ``x``, ``(repeats * K, N, out)``.
+
+    ``x (K, N, d)`` is read by the ``repeats`` blocks of ``K`` stacks of ``layer`` (the critics:
+    ``repeats = n_critics``; the actor: 1, without actions); ``actions (K, N, A)`` is the rest of
+    each row. ``x W_s`` multiplies in ``layer.compute_dtype`` (where set), the action part and the
+    bias in float32. The fast path does it without the ``repeats``-fold copy of ``x``
+    (:mod:`~robust_options.algos.common._fast`).
+    """
+    low = layer.compute_weight()
+    fast = _fast.wide_linear(layer.weight, layer.bias, low, x, actions, repeats)
+    if fast is not None:
+        return fast
+    k, n, d = x.shape
+    x_rep = x.unsqueeze(0).expand(repeats, k, n, d).reshape(repeats * k, n, d)
+    out = th.bmm(x_rep.to(low.dtype), low[:, :d]).to(layer.weight.dtype) + layer.bias
+    if actions is None:
+        return out
+    a_rep = actions.unsqueeze(0).expand(repeats, *actions.shape).reshape(repeats * k, n, -1)
+    return th.baddbmm(out, a_rep, layer.weight[:, d:])
 
 
 class StackedMLP(nn.Module):
@@ -178,16 +128,21 @@ class StackedMLP(nn.Module):
 
     def first_layer(self) -> nn.Module | None:
         """The layer that reads the input (``None`` for an empty MLP)."""
-        return next(iter(self.net._modules.values()), None)
+        found = _fast.layers(self.net)
+        if found is None:
+            return self.net[0] if len(self.net) else None
+        return found[0] if found else None
 
     def forward(self, x: th.Tensor, start: int = 0) -> th.Tensor:
         """``(S, N, in) -> (S, N, out)``, from layer ``start`` on (the critics apply their first layer themselves).
 
-        The layers are run one after another here, not through ``nn.Sequential`` and each module's
-        ``__call__``: on Rooms' small networks the per-call overhead, not the arithmetic, is the
-        cost of an update. Forward hooks on the layers are therefore not run.
+        On the fast path the layers' functions are called one after another here, not through
+        ``nn.Sequential`` and each module's ``__call__`` (so forward hooks on the layers are not run).
         """
-        for layer in tuple(self.net._modules.values())[start:]:
+        found = _fast.layers(self.net)
+        if found is None:
+            return (self.net[start:] if start else self.net)(x)
+        for layer in found[start:]:
             if isinstance(layer, StackedLinear):
                 x = layer.forward(x)
             elif type(layer) is nn.ReLU and not layer.inplace:

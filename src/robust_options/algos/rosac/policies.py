@@ -13,8 +13,9 @@ The weights of the K subtasks' networks are stacked along a leading axis and eva
 Throughput (measured in ``benchmarks/bench_throughput.py``; docs/rosac.md has the table):
 
 * the critics' first layer is split into its observation and action parts,
-  ``[s, a] W + b = s W_s + a W_a + b``: the K observation blocks are multiplied by the weights
-  in place (no ``n_critics``-fold copy of the inputs), and the actor's loss, which needs the
+  ``[s, a] W + b = s W_s + a W_a + b``: on the fast path (:mod:`~robust_options.algos.common._fast`)
+  the K observation blocks are multiplied by the weights in place (no ``n_critics``-fold copy of
+  the inputs, which the plain path makes), and the actor's loss, which needs the
   gradient with respect to the action only, never back-propagates through the (1,081-wide)
   observation part. Up to ``MultiTaskCritic.narrow_features`` observation features (Rooms' 2)
   the critics multiply ``[s, a]``, copied per critic, in one product instead: there the copy is
@@ -40,6 +41,8 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from robust_options._validation import boolean, layer_sizes, non_negative, positive, positive_int, probability
+from robust_options.algos.common import _fast
+from robust_options.algos.common._fast import fast_path_enabled
 from robust_options.algos.common.device import PRECISIONS, check_precision
 from robust_options.algos.common.networks import (
     LOG_STD_MAX,
@@ -47,7 +50,6 @@ from robust_options.algos.common.networks import (
     StackedLinear,
     StackedMLP,
     gaussian_sample,
-    mark_parameters_changed,
     standard_normal,
     wide_linear,
 )
@@ -360,20 +362,9 @@ class MultiTaskPolicy(BasePolicy):
         check_multitask_spaces(observation_space, action_space)
         if use_sde:
             raise ValueError("use_sde: MultiTaskPolicy does not support gSDE")
-        self.critic_layer_norm = boolean(critic_layer_norm, "critic_layer_norm")
-        self.critic_weight_decay = non_negative(critic_weight_decay, "critic_weight_decay")
-        self.target_actor = boolean(target_actor, "target_actor")
-        self.deterministic_target_actor = boolean(deterministic_target_actor, "deterministic_target_actor")
-        if self.deterministic_target_actor and not self.target_actor:
-            raise ValueError("deterministic_target_actor: acting with the averaged actor needs target_actor=True")
-        self.acting_actor_tau = (
-            None if acting_actor_tau is None else probability(acting_actor_tau, "acting_actor_tau", open_low=True)
+        self._set_stabilisers(
+            critic_layer_norm, critic_weight_decay, target_actor, deterministic_target_actor, acting_actor_tau
         )
-        if self.acting_actor_tau is not None and self.deterministic_target_actor:
-            raise ValueError(
-                "acting_actor_tau: the deterministic actions come from one actor; "
-                "set acting_actor_tau or deterministic_target_actor, not both"
-            )
         super().__init__(
             observation_space,
             action_space,
@@ -393,15 +384,50 @@ class MultiTaskPolicy(BasePolicy):
         self.inner_space = observation_space["observation"]
         self.features_dim = get_flattened_obs_dim(self.inner_space)
         self.action_dim = int(np.prod(action_space.shape))
+        # The mode switch's memory: the (mode, precision) last applied, and the modules whose flags it sets.
+        self._mode_applied: tuple[bool, str] | None = None
+        self._flag_modules: tuple[nn.Module, ...] | None = None
+        # Built in this order, which fixes the draws of the initial weights from torch's generator.
         self.actor = MultiTaskActor(observation_space, action_space, pi, activation_fn, normalize_observations)
         self.normalize_observations = self.actor.normalize_observations
+        self._build_critics(qf)
+        self._build_averaged_actors(observation_space, action_space, pi)
+        self._build_optimizers(lr_schedule)
+        self.set_training_mode(False)
+
+    def _set_stabilisers(
+        self,
+        critic_layer_norm: bool,
+        critic_weight_decay: float,
+        target_actor: bool,
+        deterministic_target_actor: bool,
+        acting_actor_tau: float | None,
+    ) -> None:
+        """Check and keep the critics' stabilisers and the averaged actors' options (the class docstring)."""
+        self.critic_layer_norm = boolean(critic_layer_norm, "critic_layer_norm")
+        self.critic_weight_decay = non_negative(critic_weight_decay, "critic_weight_decay")
+        self.target_actor = boolean(target_actor, "target_actor")
+        self.deterministic_target_actor = boolean(deterministic_target_actor, "deterministic_target_actor")
+        if self.deterministic_target_actor and not self.target_actor:
+            raise ValueError("deterministic_target_actor: acting with the averaged actor needs target_actor=True")
+        self.acting_actor_tau = (
+            None if acting_actor_tau is None else probability(acting_actor_tau, "acting_actor_tau", open_low=True)
+        )
+        if self.acting_actor_tau is not None and self.deterministic_target_actor:
+            raise ValueError(
+                "acting_actor_tau: the deterministic actions come from one actor; "
+                "set acting_actor_tau or deterministic_target_actor, not both"
+            )
+
+    def _build_critics(self, hidden: list[int]) -> None:
+        """The critics and their target (a copy, only ever evaluated, as SB3's SAC's)."""
         critics = [
             MultiTaskCritic(
                 self.num_subtasks,
                 self.features_dim,
                 self.action_dim,
-                qf,
-                activation_fn,
+                hidden,
+                self.activation_fn,
                 self.n_critics,
                 layer_norm=self.critic_layer_norm,
             )
@@ -410,25 +436,32 @@ class MultiTaskPolicy(BasePolicy):
         self.critic, self.critic_target = critics
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
-        self.critic_target.train(False)  # as SB3's SAC: the target is only ever evaluated
+        self.critic_target.train(False)
+
+    def _build_averaged_actors(
+        self, observation_space: spaces.Dict, action_space: spaces.Box, hidden: list[int]
+    ) -> None:
+        """The frozen copies of the actor: ``actor_target`` and ``actor_acting`` (``acting_actor_tau``)."""
         self.actor_target = None
         if self.target_actor:
             self.actor_target = MultiTaskActor(
-                observation_space, action_space, pi, activation_fn, normalize_observations
+                observation_space, action_space, hidden, self.activation_fn, self.normalize_observations
             )
             self.actor_target.load_state_dict(self.actor.state_dict())
-            self.actor_target.observation_normalizer = self.actor.observation_normalizer
-            self.actor_target.requires_grad_(False)
-            self.actor_target.set_training_mode(False)
         self.actor_acting = None
         if self.acting_actor_tau is not None:
             # A copy, not a new build: building would draw initial weights from torch's
             # generator and so change every later draw of the training.
             self.actor_acting = copy.deepcopy(self.actor)
-            self.actor_acting.observation_normalizer = self.actor.observation_normalizer
-            self.actor_acting.requires_grad_(False)
-            self.actor_acting.set_training_mode(False)
-        if optimizer_class is th.optim.Adam and not {"fused", "foreach"} & set(self.optimizer_kwargs):
+        for averaged in (self.actor_target, self.actor_acting):
+            if averaged is not None:
+                averaged.observation_normalizer = self.actor.observation_normalizer
+                averaged.requires_grad_(False)
+                averaged.set_training_mode(False)
+
+    def _build_optimizers(self, lr_schedule: Schedule) -> None:
+        """The actor's and the critics' optimisers (AdamW for the critics with ``critic_weight_decay``)."""
+        if self.optimizer_class is th.optim.Adam and not {"fused", "foreach"} & set(self.optimizer_kwargs):
             # One fused kernel per step instead of a loop over the (few, large) stacked tensors.
             self.optimizer_kwargs = {**self.optimizer_kwargs, "fused": True}
         # torch's Optimizer base declares no lr; every optimizer class SB3 takes has one.
@@ -441,8 +474,8 @@ class MultiTaskPolicy(BasePolicy):
         else:
             self.critic.optimizer = make_optimizer(self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
         for optimizer in (self.actor.optimizer, self.critic.optimizer):
-            optimizer.register_step_post_hook(mark_parameters_changed)
-        self.set_training_mode(False)
+            # Fused Adam's kernel leaves the version counters the fast path's bf16 casts are keyed on.
+            optimizer.register_step_post_hook(_fast.optimizer_stepped)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -510,7 +543,7 @@ class MultiTaskPolicy(BasePolicy):
         """
         precision = getattr(self, "precision", "fp32")
         applied = (mode, precision)
-        if self.__dict__.get("_mode_applied") == applied and self._in_mode(mode):
+        if fast_path_enabled() and self._mode_applied == applied and self._in_mode(mode):
             return  # SB3 asks two or three times per env step, mostly for the mode already set
         if not self._switch_flags(mode):
             self.actor.set_training_mode(mode)
@@ -520,7 +553,7 @@ class MultiTaskPolicy(BasePolicy):
         dtype = PRECISIONS[precision] if mode else None
         for layer in self.first_layers():
             layer.compute_dtype = None if dtype == th.float32 else dtype
-        self.__dict__["_mode_applied"] = applied
+        self._mode_applied = applied
 
     def _in_mode(self, mode: bool) -> bool:
         """Whether the policy, actor and critic are in ``mode`` and the target in evaluation mode."""
@@ -532,25 +565,14 @@ class MultiTaskPolicy(BasePolicy):
         )
 
     def _switch_flags(self, mode: bool) -> bool:
-        """Set ``training`` on the policy, actor and critic modules directly, if that is all ``train`` does.
-
-        SB3 switches the mode two or three times per env step, and ``nn.Module.train`` walks the
-        module tree through ``nn.Module.__setattr__``: on small networks that per-call overhead, not
-        arithmetic, is a real share of an update (``docs/rosac.md``, Benchmarks). Where no module
-        overrides ``train`` and the target is in evaluation mode, the same flags are set from a list
-        made once. Returns False otherwise.
-        """
-        modules = self.__dict__.get("_mode_modules")
-        if modules is None:
+        """On the fast path, set ``training`` on the policy, actor and critic modules from a list made once,
+        where that is all ``nn.Module.train`` would do: no module overrides ``train`` and the target
+        is in evaluation mode. Returns False otherwise (``train`` must walk the modules)."""
+        if self._flag_modules is None:
             modules = (self, *self.actor.modules(), *self.critic.modules())
             plain = all(type(module).train is nn.Module.train for module in modules)
-            # Stored past nn.Module.__setattr__: a plain tuple, never a registered submodule.
-            self.__dict__["_mode_modules"] = modules = modules if plain else ()
-        if not modules or self.critic_target.training:
-            return False
-        for module in modules:
-            module.__dict__["training"] = mode
-        return True
+            self._flag_modules = modules if plain else ()
+        return not self.critic_target.training and _fast.set_training_flags(self._flag_modules, mode)
 
     def set_precision(self, precision: str) -> None:
         """The matmul precision of the first layers while training: ``"fp32"`` or ``"bf16"``."""

@@ -50,6 +50,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
 from robust_options._validation import (
@@ -64,6 +65,7 @@ from robust_options._validation import (
     probability,
 )
 from robust_options._validation import target_entropy as check_target_entropy
+from robust_options.algos.common import _fast
 from robust_options.algos.common.device import check_precision, resolve_precision
 from robust_options.algos.common.optim import adam_step, clear_gradients
 from robust_options.algos.common.schedules import schedule_from_data
@@ -230,6 +232,45 @@ class _FileMarker:
         return None
 
 
+def _refuse_unsupported(sde: bool, optimize_memory_usage: bool, n_steps: int) -> None:
+    """Refuse the SAC arguments ROSAC has no use for: gSDE, the memory-saving buffer, n-step returns."""
+    if sde:
+        raise ValueError("use_sde: ROSAC does not support gSDE exploration")
+    if optimize_memory_usage:
+        raise ValueError("optimize_memory_usage is not supported by ROSAC's replay buffer")
+    if n_steps != 1:
+        raise ValueError(f"n_steps must be 1 (ROSAC's target is one-step), got {n_steps}")
+
+
+def _check_ent_coef(ent_coef: Any) -> None:
+    """Refuse a bad ``ent_coef`` before the networks are built (``_setup_model`` reads it)."""
+    if isinstance(ent_coef, dict):
+        schedule_from_data(ent_coef, "ent_coef")
+    elif ent_coef is not None:
+        entropy_coefficient(ent_coef, "ent_coef", allow_sequence=True)
+
+
+def _with_policy_defaults(policy_kwargs: dict[str, Any] | None, defaults: Mapping[str, Any]) -> dict[str, Any]:
+    """``policy_kwargs`` with the env's defaults (:data:`POLICY_DEFAULTS`) where it leaves them out.
+
+    The averaged actor's options (:data:`_ACTOR_AVERAGING`) are defaulted only if none is given.
+    """
+    policy_kwargs = dict(policy_kwargs or {})
+    averaging_given = bool(policy_kwargs.keys() & set(_ACTOR_AVERAGING))
+    for key in POLICY_DEFAULTS:
+        if key in defaults and not (key in _ACTOR_AVERAGING and averaging_given):
+            policy_kwargs.setdefault(key, copy.deepcopy(defaults[key]))
+    return policy_kwargs
+
+
+def _check_replay_buffer_class(replay_buffer_class: Any) -> type[MultiTaskReplayBuffer]:
+    """``replay_buffer_class`` (``None``: :class:`MultiTaskReplayBuffer`), which must be that class or a subclass."""
+    replay_buffer_class = replay_buffer_class or MultiTaskReplayBuffer
+    if not (isinstance(replay_buffer_class, type) and issubclass(replay_buffer_class, MultiTaskReplayBuffer)):
+        raise ValueError("replay_buffer_class must be MultiTaskReplayBuffer or a subclass of it")
+    return replay_buffer_class
+
+
 class ROSAC(OffPolicyAlgorithm):
     """Robust Option SAC (paper, Algorithm 2) as an SB3 algorithm; see the module docstring.
 
@@ -377,22 +418,60 @@ class ROSAC(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        if use_sde or use_sde_at_warmup:
-            raise ValueError("use_sde: ROSAC does not support gSDE exploration")
-        if optimize_memory_usage:
-            raise ValueError("optimize_memory_usage is not supported by ROSAC's replay buffer")
-        if n_steps != 1:
-            raise ValueError(f"n_steps must be 1 (ROSAC's target is one-step), got {n_steps}")
+        _refuse_unsupported(use_sde or use_sde_at_warmup, optimize_memory_usage, n_steps)
         if env is None and _init_setup_model:
             raise ValueError(f"env: {type(self).__name__} needs an env to build its networks (None is for load only)")
         gamma = discount(gamma, "gamma")
         tau = probability(tau, "tau", open_low=True)
         target_update_interval = positive_int(target_update_interval, "target_update_interval")
-        if isinstance(ent_coef, dict):  # refused before the networks are built; _setup_model reads it
-            schedule_from_data(ent_coef, "ent_coef")
-        elif ent_coef is not None:
-            entropy_coefficient(ent_coef, "ent_coef", allow_sequence=True)
+        _check_ent_coef(ent_coef)
         target_entropy = check_target_entropy(target_entropy, "target_entropy")
+        self._set_exploration(adversary_epsilon, relabel, adversary_sync_freq, precision, update_schedule, target_clip)
+        if isinstance(getattr(env, "unwrapped", None), StagewiseGame):
+            env = OptionsView(env)  # play the options agent; answer the adversary's turns ourselves
+        defaults = DEFAULT_HYPERPARAMETERS.get(env_id(env) or "", GENERIC_HYPERPARAMETERS)
+        self._set_target_options(defaults, subtask_timeouts, max_grad_norm, deterministic_rollouts, mean_action_weight)
+        policy_kwargs = _with_policy_defaults(policy_kwargs, defaults)
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate=schedule_from_data(defaults["learning_rate"]) if learning_rate is None else learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=defaults["learning_starts"] if learning_starts is None else learning_starts,
+            batch_size=defaults["batch_size"] if batch_size is None else batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=_check_replay_buffer_class(replay_buffer_class),
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            supported_action_spaces=(spaces.Box,),
+            support_multi_env=True,
+        )
+        self._set_sac_attributes(defaults["ent_coef"] if ent_coef is None else ent_coef, target_entropy)
+        self.target_update_interval = target_update_interval
+        if self.env is not None:
+            self._read_env_structure(self.env)
+        if _init_setup_model:
+            self._setup_model()
+
+    def _set_exploration(
+        self,
+        adversary_epsilon: float,
+        relabel: bool | str,
+        adversary_sync_freq: int,
+        precision: str,
+        update_schedule: str,
+        target_clip: bool | tuple[float, float],
+    ) -> None:
+        """Check and keep the training adversary's, relabelling's, precision's and the update schedule's arguments."""
         if relabel not in ("auto", True, False):
             raise ValueError(f"relabel must be 'auto', True or False, got {relabel!r}")
         adversary_sync_freq = positive_int(adversary_sync_freq, "adversary_sync_freq")
@@ -404,9 +483,16 @@ class ROSAC(OffPolicyAlgorithm):
         self.precision = check_precision(precision)
         self.update_schedule = update_schedule
         self.target_clip = check_target_clip(target_clip)
-        if isinstance(getattr(env, "unwrapped", None), StagewiseGame):
-            env = OptionsView(env)  # play the options agent; answer the adversary's turns ourselves
-        defaults = DEFAULT_HYPERPARAMETERS.get(env_id(env) or "", GENERIC_HYPERPARAMETERS)
+
+    def _set_target_options(
+        self,
+        defaults: Mapping[str, Any],
+        subtask_timeouts: str | None,
+        max_grad_norm: float | None,
+        deterministic_rollouts: float,
+        mean_action_weight: float,
+    ) -> None:
+        """Check and keep the options of the critic target, the gradients and the rollouts (``None``: ``defaults``)."""
         if subtask_timeouts is None:
             subtask_timeouts = defaults.get("subtask_timeouts", "bootstrap")
         if subtask_timeouts not in SUBTASK_TIMEOUTS:
@@ -420,52 +506,16 @@ class ROSAC(OffPolicyAlgorithm):
         self.target_bounds: tuple[float, float] | None = None
         self.failure_reward: float | None = None  # subtask_timeouts="fail": the env's lowest step reward
 
-        policy_kwargs = dict(policy_kwargs or {})
-        averaging_given = bool(policy_kwargs.keys() & set(_ACTOR_AVERAGING))
-        for key in POLICY_DEFAULTS:
-            if key in defaults and not (key in _ACTOR_AVERAGING and averaging_given):
-                policy_kwargs.setdefault(key, copy.deepcopy(defaults[key]))
-        replay_buffer_class = replay_buffer_class or MultiTaskReplayBuffer
-        if not (isinstance(replay_buffer_class, type) and issubclass(replay_buffer_class, MultiTaskReplayBuffer)):
-            raise ValueError("replay_buffer_class must be MultiTaskReplayBuffer or a subclass of it")
-
-        super().__init__(
-            policy,
-            env,  # type: ignore[arg-type]
-            learning_rate=schedule_from_data(defaults["learning_rate"]) if learning_rate is None else learning_rate,
-            buffer_size=buffer_size,
-            learning_starts=defaults["learning_starts"] if learning_starts is None else learning_starts,
-            batch_size=defaults["batch_size"] if batch_size is None else batch_size,
-            tau=tau,
-            gamma=gamma,
-            train_freq=train_freq,
-            gradient_steps=gradient_steps,
-            action_noise=action_noise,
-            replay_buffer_class=replay_buffer_class,
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            policy_kwargs=policy_kwargs,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            supported_action_spaces=(spaces.Box,),
-            support_multi_env=True,
-        )
-        # SAC's attributes, under SAC's names (callers and saved zips read them).
-        self.ent_coef = defaults["ent_coef"] if ent_coef is None else ent_coef
+    def _set_sac_attributes(self, ent_coef: Any, target_entropy: str | float) -> None:
+        """SAC's attributes, under SAC's names (callers and saved zips read them), and the adversary's state."""
+        self.ent_coef = ent_coef
         self.target_entropy = target_entropy
-        self.target_update_interval = target_update_interval
         self.log_ent_coef: th.Tensor | None = None
         self.ent_coef_optimizer: th.optim.Adam | None = None
         positive_int(self.batch_size, "batch_size")  # rows per subtask
         self._exploration_adversary: EpsilonGreedyAdversary | None = None
         self._adversary_is_snapshot = False
         self._last_adversary_sync = 0
-        if self.env is not None:
-            self._read_env_structure(self.env)
-        if _init_setup_model:
-            self._setup_model()
 
     # ------------------------------------------------------------------ env structure
     def _read_env_structure(self, env: VecEnv) -> None:
@@ -737,16 +787,15 @@ class ROSAC(OffPolicyAlgorithm):
     def _update_target(
         self, params: Sequence[th.Tensor], target_params: Sequence[th.Tensor], tau: float | None = None
     ) -> None:
-        """Polyak averaging ``target <- (1 - tau) target + tau params`` (``tau``: ``self.tau`` unless
-        given), one fused lerp over all tensors.
+        """Polyak averaging ``target <- (1 - tau) target + tau params`` (``tau``: ``self.tau`` unless given).
 
-        SB3's ``polyak_update`` takes two operations per tensor, through ``.data``: on Rooms' small
-        networks that overhead counts, and writing through ``.data`` leaves the version counters
-        alone, which the target's bfloat16 weight casts are keyed on. In place on the tensors
-        themselves, the counters move.
+        SB3's ``polyak_update``; on the fast path one multi-tensor lerp over all tensors
+        (:func:`~robust_options.algos.common._fast.polyak_lerp`), equal to rounding.
         """
-        with th.no_grad():
-            th._foreach_lerp_(list(target_params), list(params), self.tau if tau is None else tau)
+        tau = self.tau if tau is None else tau
+        if not _fast.polyak_lerp(params, target_params, tau):
+            polyak_update(params, target_params, tau)
+            _fast.weights_written(target_params)  # polyak_update writes through .data
 
     def _log_train_stats(self, stats: dict[str, list[th.Tensor]]) -> None:
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
