@@ -5,10 +5,11 @@ that use torch's and SB3's internals; the plain path does the same with public t
 calls (``tests/test_fast_path.py`` compares their numbers). Timed here, both paths in one process,
 interleaved (fast, plain, fast, plain, ...), ``--repeats`` times, one torch thread:
 
-* ``ROSAC``: the library's defaults for the env (``DEFAULT_HYPERPARAMETERS``; ``precision="auto"``,
-  which is fp32 on a CPU without fast bf16) with ``learning_starts`` set to the warm-up. Two rates:
-  **updates/s**, ``train()`` alone on the filled buffer (``--updates`` gradient steps), and **env
-  steps/s** of ``learn`` with one gradient step per env step (acting and env stepping included).
+* ``ROSAC``: the library's defaults for the env (``DEFAULT_HYPERPARAMETERS``; ``--precision``,
+  default ``"auto"``: bf16 on F1/10th where the CPU has fast bf16) with ``learning_starts`` set to
+  the warm-up. Two rates: **updates/s**, ``train()`` alone on the filled buffer (``--updates``
+  gradient steps), and **env steps/s** of ``learn`` with one gradient step per env step (acting
+  and env stepping included).
 * ``SubtaskSAC``: AROSAC's per-subtask learner on subtask 0's MDP with the paper's per-subtask
   settings (``AROSAC_HYPERPARAMETERS``), env steps/s of ``learn`` (one gradient step each).
 
@@ -17,7 +18,7 @@ per-repeat ratios (the two paths' turns in a repeat are seconds apart, so they s
 load).
 
     python benchmarks/bench_fast_path.py                      # Rooms and F1/10th
-    python benchmarks/bench_fast_path.py --envs rooms --repeats 7
+    python benchmarks/bench_fast_path.py --envs f110 --precision fp32 --name history/fast_path_f110_fp32
     python benchmarks/bench_fast_path.py --quick              # smoke run
 
 The machine may be shared: only the ratios measured in one run mean anything.
@@ -51,10 +52,10 @@ ENVS = {"f110": "RobustF110-v0", "rooms": "RobustRooms-v0"}
 PATHS = {"fast": True, "plain": False}
 
 
-def make_rosac(env_id: str, warmup: int) -> ROSAC:
+def make_rosac(env_id: str, warmup: int, precision: str) -> ROSAC:
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # precision="auto" says where bf16 would be emulated
-        return ROSAC("MultiTaskPolicy", gym.make(env_id), learning_starts=warmup, seed=0)
+        warnings.simplefilter("ignore")  # bf16 warns where it is emulated
+        return ROSAC("MultiTaskPolicy", gym.make(env_id), learning_starts=warmup, seed=0, precision=precision)
 
 
 def make_subtask_sac(env_id: str, warmup: int) -> SubtaskSAC:
@@ -93,8 +94,10 @@ def summary(samples: dict[str, list[float]]) -> dict[str, Any]:
     }
 
 
-def rosac_throughput(env_id: str, steps: int, updates: int, repeats: int, warmup: int) -> dict[str, Any]:
-    models = {path: make_rosac(env_id, warmup) for path in PATHS}
+def rosac_throughput(
+    env_id: str, steps: int, updates: int, repeats: int, warmup: int, precision: str
+) -> dict[str, Any]:
+    models = {path: make_rosac(env_id, warmup, precision) for path in PATHS}
     for path, model in models.items():  # past learning_starts, on each model's own path
         timed(path, lambda model=model: model.learn(warmup + 50))
     update_rates: dict[str, list[float]] = {path: [] for path in PATHS}
@@ -172,8 +175,13 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=None, help="ROSAC updates per repeat (F1/10th; Rooms x5)")
     parser.add_argument("--warmup", type=int, default=400, help="env steps before the timing (learning_starts)")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"], help="ROSAC's")
     parser.add_argument("--quick", action="store_true", help="smoke run")
-    parser.add_argument("--name", default="fast_path", help="stem of the results files (results/fast_path/NAME.*)")
+    parser.add_argument(
+        "--name",
+        default="fast_path",
+        help="stem of the results files (results/fast_path/NAME.*; history/NAME for a variant)",
+    )
     args = parser.parse_args()
     th.set_num_threads(1)
     steps = args.steps or (20 if args.quick else 50)
@@ -188,7 +196,7 @@ def main() -> None:
         env_id = ENVS[name]
         envs[name] = {
             "env": env_id,
-            "rosac": rosac_throughput(env_id, scale * steps, scale * updates, repeats, warmup),
+            "rosac": rosac_throughput(env_id, scale * steps, scale * updates, repeats, warmup, args.precision),
             "subtask_sac": subtask_sac_throughput(env_id, scale * steps, repeats, warmup),
         }
     set_fast_path(before)
