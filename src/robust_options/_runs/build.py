@@ -28,6 +28,7 @@ from robust_options._runs.config import SHORT_ENV_NAMES, RunConfig, code_version
 from robust_options._runs.errors import RunConfigError, RunFolderError
 from robust_options._runs.folder import Checkpoint, RunFolder
 from robust_options.algos.common.device import default_threads, fast_bf16_available
+from robust_options.algos.common.schedules import CompletionGatedSchedule
 from robust_options.algos.registry import AlgorithmSpec, get_algorithm
 from robust_options.envs.core import get_multitask_env
 from robust_options.eval.evaluate import default_task_length
@@ -241,6 +242,14 @@ def _build_model(spec: AlgorithmSpec, env: Any, env_id: str, config: RunConfig, 
 
 def _check_learnable(model: Any) -> None:
     """Catch hyperparameter values SB3 only trips over inside ``learn`` (e.g. a string learning rate)."""
+    if isinstance(getattr(model, "learning_rate", None), CompletionGatedSchedule) and not getattr(
+        model, "reports_completions", False
+    ):
+        raise RunConfigError(
+            f"learning_rate {{'schedule': 'after_completions', ...}} follows the options' completions, which "
+            f"{type(model).__name__} does not report (ROSAC does); use {{'schedule': 'linear', ...}}",
+            field="hyperparameters.learning_rate",
+        )
     schedule = getattr(model, "lr_schedule", None)
     if callable(schedule):
         try:

@@ -143,7 +143,7 @@ def resolve_env_id(name: str) -> str:
 
 def learning_rate_schedule(value: Any) -> Any:
     """A ``learning_rate`` as the algorithms take it: a number as it is, a schedule written as data
-    (:func:`robust_options.algos.common.schedules.schedule_from_data`) as SB3's ``LinearSchedule``."""
+    (:func:`robust_options.algos.common.schedules.schedule_from_data`) as the schedule it names."""
     try:
         return schedule_from_data(value)
     except (TypeError, ValueError) as error:

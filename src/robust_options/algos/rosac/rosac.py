@@ -68,7 +68,7 @@ from robust_options._validation import target_entropy as check_target_entropy
 from robust_options.algos.common import _fast
 from robust_options.algos.common.device import check_precision, resolve_precision
 from robust_options.algos.common.optim import adam_step, clear_gradients
-from robust_options.algos.common.schedules import schedule_from_data
+from robust_options.algos.common.schedules import CompletionGatedSchedule, schedule_from_data
 from robust_options.algos.rosac.buffers import MultiTaskBatch, MultiTaskReplayBuffer
 from robust_options.algos.rosac.policies import MultiTaskActor, MultiTaskCritic, MultiTaskPolicy, check_multitask_spaces
 from robust_options.envs.core import Adversary, AdversaryContext, return_bounds
@@ -242,6 +242,13 @@ def _refuse_unsupported(sde: bool, optimize_memory_usage: bool, n_steps: int) ->
         raise ValueError(f"n_steps must be 1 (ROSAC's target is one-step), got {n_steps}")
 
 
+def _own_schedule(learning_rate: Any) -> Any:
+    """``learning_rate`` as ROSAC keeps it: data as its schedule, and a completion-gated schedule as a
+    copy of its own (its state follows this model's completions, not another's)."""
+    learning_rate = schedule_from_data(learning_rate)
+    return copy.deepcopy(learning_rate) if isinstance(learning_rate, CompletionGatedSchedule) else learning_rate
+
+
 def _check_ent_coef(ent_coef: Any) -> None:
     """Refuse a bad ``ent_coef`` before the networks are built (``_setup_model`` reads it)."""
     if isinstance(ent_coef, dict):
@@ -376,6 +383,8 @@ class ROSAC(OffPolicyAlgorithm):
     # a ValueError naming this key, which SB3 2.4 and later mask with a KeyError ('policy.optimizer')
     # from the DQN compatibility patch in BaseAlgorithm.load (the ValueError shows as its cause).
     ROSAC_file__load_it_with_ROSAC_load: ClassVar[_FileMarker] = _FileMarker()
+    #: train() reports the options' completions to a completion-gated learning rate (``CompletionGatedSchedule``).
+    reports_completions: ClassVar[bool] = True
 
     def __init__(
         self,
@@ -435,7 +444,7 @@ class ROSAC(OffPolicyAlgorithm):
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
-            learning_rate=schedule_from_data(defaults["learning_rate"]) if learning_rate is None else learning_rate,
+            learning_rate=_own_schedule(defaults["learning_rate"] if learning_rate is None else learning_rate),
             buffer_size=buffer_size,
             learning_starts=defaults["learning_starts"] if learning_starts is None else learning_starts,
             batch_size=defaults["batch_size"] if batch_size is None else batch_size,
@@ -608,9 +617,11 @@ class ROSAC(OffPolicyAlgorithm):
             if values.shape != (k,):
                 raise ValueError(f"ent_coef must be a non-negative float or {k} of them, got {self.ent_coef!r}")
             self.ent_coef_tensor = th.as_tensor(values.copy(), dtype=th.float32, device=self.device)
-        self._completion_counts = np.zeros(k, dtype=np.int64)
-        self._choice_counts = np.zeros(k, dtype=np.int64)
-        # Kept by a loaded model (SB3's load restores attributes before calling _setup_model).
+        # Kept by a loaded model (SB3's load restores attributes before calling _setup_model): a
+        # resumed run's completion counts continue, as a completion-gated learning rate needs.
+        for counts in ("_completion_counts", "_choice_counts"):
+            if getattr(self, counts, None) is None:
+                setattr(self, counts, np.zeros(k, dtype=np.int64))
         if getattr(self, "subtask_updates", None) is None:
             self.subtask_updates = np.zeros(k, dtype=np.int64)  # gradient steps each subtask took
         self._update_credit = getattr(self, "_update_credit", 0)
@@ -685,6 +696,8 @@ class ROSAC(OffPolicyAlgorithm):
         optimizers = [self.actor.optimizer, self.critic.optimizer]
         if self.ent_coef_optimizer is not None:
             optimizers.append(self.ent_coef_optimizer)
+        if isinstance(self.learning_rate, CompletionGatedSchedule):
+            self.learning_rate.observe(self.num_timesteps, self._completion_counts)
         self._update_learning_rate(optimizers)
         if self._ent_coef_schedule is not None:
             self.ent_coef_tensor.fill_(float(self._ent_coef_schedule(self._current_progress_remaining)))
