@@ -892,6 +892,36 @@ def test_a_learning_rate_schedule_written_as_data_trains_resumes_exactly_and_is_
     assert model.lr_schedule(1.0) == pytest.approx(1e-3) and model.lr_schedule(0.75) == pytest.approx(5.5e-4)
 
 
+def test_a_completion_gated_learning_rate_resumes_mid_decay_exactly(tmp_path):
+    """The gate opens at the first update (no completions asked for) and the decay runs 100 steps
+    from there: the checkpoint at 100 falls inside it, and the resumed run continues from the step it opened."""
+    schedule = {"schedule": "after_completions", "start": 1e-3, "end": 1e-4, "completions": 0, "decay_steps": 100}
+    hyperparameters = {**TINY, "learning_rate": schedule}
+    train_run(config(tmp_path / "a", "rosac", hyperparameters=hyperparameters), log=None)
+    with pytest.raises(KeyboardInterrupt):
+        train_run(
+            config(tmp_path / "b", "rosac", hyperparameters=hyperparameters), callbacks=[InterruptAt(157)], log=None
+        )
+    run = train_run(config(tmp_path / "b", "rosac", hyperparameters=hyperparameters), resume=True, log=None)
+    assert run["hyperparameters"]["learning_rate"] == schedule and run["resumed"][0]["exact"] is True
+    assert same_parameters(parameters(tmp_path / "a", "rosac"), parameters(tmp_path / "b", "rosac"))
+    with open(tmp_path / "b" / "logs" / "progress_from_100.csv", newline="") as handle:
+        rows = [row for row in csv.DictReader(handle) if row["train/learning_rate"]]
+    rates = {int(row["time/total_timesteps"]): float(row["train/learning_rate"]) for row in rows}
+    opened = [get_algorithm("rosac").load(str(tmp_path / r / "model.zip")).learning_rate.decay_started_at for r in "ab"]
+    assert opened[0] == opened[1] and 50 < opened[0] < 100  # the first update, SB3's first step past learning_starts
+    # A row is written at an episode's end, before that step's update: it holds the previous step's rate.
+    expected = {step: max(1e-3 - 9e-6 * (step - 1 - opened[0]), 1e-4) for step in rates}
+    assert rates and rates == pytest.approx(expected)
+
+
+def test_a_completion_gated_learning_rate_is_refused_for_an_algorithm_without_options(tmp_path):
+    schedule = {"schedule": "after_completions", "start": 1e-3, "end": 1e-4, "completions": 0, "decay_steps": 100}
+    with pytest.raises(RunConfigError, match=r"hyperparameters: learning_rate .*SAC does not report"):
+        train_run(config(tmp_path / "r", "sac", hyperparameters={**TINY, "learning_rate": schedule}), log=None)
+    assert not (tmp_path / "r").exists()
+
+
 def test_deterministic_rollouts_and_the_mean_action_term_resume_exactly(tmp_path):
     """The per-episode draws of deterministic_rollouts (an episode is in flight at the checkpoint)
     come back with the model, so a resumed run equals an uninterrupted one."""

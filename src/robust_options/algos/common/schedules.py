@@ -16,7 +16,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable
 from typing import Any
 
 from robust_options._validation import non_negative_int, positive, positive_int, probability
@@ -48,7 +48,7 @@ class CompletionGatedSchedule:
         self.decay_started_at: int | None = None  # the env step every option reached ``completions``
         self.num_timesteps: int | None = None  # the last env step observed
 
-    def observe(self, num_timesteps: int, completion_counts: Sequence[int]) -> None:
+    def observe(self, num_timesteps: int, completion_counts: Iterable[int]) -> None:
         """Record the env step and each option's training completions; start the decay when all reach the gate."""
         self.num_timesteps = int(num_timesteps)
         if self.decay_started_at is None and min(completion_counts) >= self.completions:

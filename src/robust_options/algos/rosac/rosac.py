@@ -619,9 +619,9 @@ class ROSAC(OffPolicyAlgorithm):
             self.ent_coef_tensor = th.as_tensor(values.copy(), dtype=th.float32, device=self.device)
         # Kept by a loaded model (SB3's load restores attributes before calling _setup_model): a
         # resumed run's completion counts continue, as a completion-gated learning rate needs.
-        for counts in ("_completion_counts", "_choice_counts"):
-            if getattr(self, counts, None) is None:
-                setattr(self, counts, np.zeros(k, dtype=np.int64))
+        if getattr(self, "_completion_counts", None) is None:
+            self._completion_counts = np.zeros(k, dtype=np.int64)  # each option's completions in training
+            self._choice_counts = np.zeros(k, dtype=np.int64)  # how often the training adversary chose each
         if getattr(self, "subtask_updates", None) is None:
             self.subtask_updates = np.zeros(k, dtype=np.int64)  # gradient steps each subtask took
         self._update_credit = getattr(self, "_update_credit", 0)
