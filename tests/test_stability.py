@@ -59,6 +59,21 @@ def test_the_diagnostics_are_logged_per_subtask():
     assert float(last["train/q_abs_max"]) >= float(last["train/q_abs_mean"]) > 0
 
 
+def test_the_logged_entropy_is_the_sampled_policy_s_on_the_buffer():
+    """The logged entropy of an actor that updates hardly move (a tiny step size) against a
+    Monte-Carlo estimate of ``-log pi(a|s)`` on batches of the stored states."""
+    model = small_rosac(learning_starts=50, learning_rate=1e-9)
+    dumps = captured_learn(model, 60)
+    last = next(dump for dump in reversed(dumps) if "train/entropy" in dump)
+    buffer = model.replay_buffer
+    with th.no_grad():
+        observations = buffer.sample_subtasks(256).observations
+        features = model.policy.features(observations)
+        estimate = -th.stack([model.actor.action_log_prob(features)[1].mean(dim=1) for _ in range(50)]).mean(0)
+    for k, name in enumerate(model.subtask_names):
+        assert float(last[f"train/entropy/{name}"]) == pytest.approx(float(estimate[k]), abs=0.1), name
+
+
 def test_the_diagnostics_change_no_number_of_training():
     """Logging reads what the update computes: the same seed gives the same weights with any logger."""
     quiet = small_rosac(learning_starts=50)  # the seed resets the global generators: build, then learn

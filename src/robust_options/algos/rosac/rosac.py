@@ -94,6 +94,7 @@ TRAIN_STATISTICS = (
     "actor_loss",
     "ent_coef",
     "ent_coef_loss",
+    "entropy",
     "q_abs_max",
     "q_abs_mean",
     "target_q_abs_max",
@@ -736,6 +737,7 @@ class ROSAC(OffPolicyAlgorithm):
             else:
                 ent_coef = self.ent_coef_tensor
             stats["ent_coef"].append(ent_coef)
+            stats["entropy"].append(-log_prob.detach().mean(dim=1))  # the sampled policy's, on the batch
 
             target, next_v, minimiser = self._robust_target(batch, ent_coef)
             q_values = self.critic(features, batch.actions)  # (n_critics, K, B)
