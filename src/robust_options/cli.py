@@ -166,7 +166,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="evaluate every N env steps (default steps/20; 0: never)",
     )
-    train.add_argument("--eval-episodes", type=_positive_int, default=100, help="episodes per evaluation (100)")
+    train.add_argument(
+        "--eval-episodes",
+        type=_positive_int,
+        default=None,
+        help="episodes per evaluation (default: the env's, 100 on Rooms; fewer on the MuJoCo envs)",
+    )
     train.add_argument(
         "--eval-length",
         type=_positive_int,
@@ -181,7 +186,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated adversaries to evaluate against (random,mcts)",
     )
     train.add_argument("--eval-seed", type=int, default=0, help="evaluation seed (default 0)")
-    train.add_argument("--mcts-simulations", type=_positive_int, default=1000, help="MCTS budget per evaluation (1000)")
+    train.add_argument(
+        "--mcts-simulations",
+        type=_positive_int,
+        default=None,
+        help="MCTS budget per evaluation (default: the env's, 1000 on Rooms; fewer on the MuJoCo envs)",
+    )
     train.add_argument(
         "--mcts-parallel",
         type=_positive_int,
@@ -236,8 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument(
         "--episodes",
         type=_positive_int,
-        default=100,
-        help="episodes (per task for exhaustive; on the found task for mcts) (100)",
+        default=None,
+        help="episodes (per task for exhaustive; on the found task for mcts) (default: the env's, 100 on Rooms)",
     )
     evaluate.add_argument(
         "--seed",
@@ -245,7 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="evaluation seed (default 0; with --best, one the selection did not use: its seed + 1)",
     )
-    evaluate.add_argument("--simulations", type=_positive_int, default=1000, help="MCTS budget (1000)")
+    evaluate.add_argument(
+        "--simulations", type=_positive_int, default=None, help="MCTS budget (default: the env's, 1000 on Rooms)"
+    )
     evaluate.add_argument("--c", type=_non_negative_float, default=1.414, help="MCTS exploration constant (1.414)")
     evaluate.add_argument("--parallel", type=_positive_int, default=1, help="MCTS simulations run at once (1)")
     evaluate.add_argument(
@@ -624,10 +636,10 @@ def _evaluate(args: argparse.Namespace) -> int:
     _check_writable(out, "--json")  # before the evaluation, which may take hours, not after it
     model = _load_model(spec, model_path)
     length = args.length or default_task_length(env_id)
-    adversary_kwargs = {
-        "mcts": {"n_simulations": args.simulations, "c": args.c, "n_parallel": args.parallel},
-        "exhaustive": {"max_tasks": args.max_tasks},
-    }.get(args.adversary)
+    mcts: dict[str, Any] = {"c": args.c, "n_parallel": args.parallel}
+    if args.simulations is not None:  # else evaluate() searches with the env's budget
+        mcts["n_simulations"] = args.simulations
+    adversary_kwargs = {"mcts": mcts, "exhaustive": {"max_tasks": args.max_tasks}}.get(args.adversary)
     try:
         result = evaluate(
             model,

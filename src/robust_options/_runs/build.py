@@ -31,7 +31,7 @@ from robust_options.algos.common.device import default_threads, fast_bf16_availa
 from robust_options.algos.common.schedules import CompletionGatedSchedule
 from robust_options.algos.registry import AlgorithmSpec, get_algorithm
 from robust_options.envs.core import get_multitask_env
-from robust_options.eval.evaluate import default_task_length
+from robust_options.eval.evaluate import default_evaluation_episodes, default_mcts_simulations, default_task_length
 from robust_options.eval.rollouts import jsonable
 
 __all__ = ["RESUME_KEYS", "Built", "build_or_resume", "now"]
@@ -93,7 +93,7 @@ def build_or_resume(config: RunConfig, folder: RunFolder, *, resume: bool, overw
     checkpoint = None
     if resume:
         previous = folder.read_run() or {}
-        config = _with_the_run_s_frequencies(config, previous)
+        config = _with_the_run_s_defaults(config, previous)
         record = _record(config, env_id, spec.name, hyperparameters)
         checkpoint = _reconcile_resume(folder, config, previous, record)
     else:
@@ -116,13 +116,23 @@ def build_or_resume(config: RunConfig, folder: RunFolder, *, resume: bool, overw
 
 
 # ---------------------------------------------------------------------------------- resuming
-def _with_the_run_s_frequencies(config: RunConfig, previous: dict[str, Any]) -> RunConfig:
-    """``config`` with the run's own evaluation and checkpoint frequencies where it leaves them to their
-    defaults: those follow ``steps``, and a resume that raises ``steps`` keeps the run's."""
+def _with_the_run_s_defaults(config: RunConfig, previous: dict[str, Any]) -> RunConfig:
+    """``config`` with the run's own settings where it leaves them to their defaults: the evaluation
+    and checkpoint frequencies (those follow ``steps``, and a resume that raises ``steps`` keeps the
+    run's) and the evaluation budget (the env's default may have changed since the run started: the
+    run goes on with the budget its ``run.json`` records)."""
+    evaluation = previous.get("eval") or {}
+    mcts = (evaluation.get("adversary_kwargs") or {}).get("mcts") or {}
+
+    def own(value: Any, recorded: Any) -> Any:
+        return recorded if value is None else value
+
     return dataclasses.replace(
         config,
-        eval_freq=previous.get("eval", {}).get("freq") if config.eval_freq is None else config.eval_freq,
-        checkpoint_freq=previous.get("checkpoint_freq") if config.checkpoint_freq is None else config.checkpoint_freq,
+        eval_freq=own(config.eval_freq, evaluation.get("freq")),
+        checkpoint_freq=own(config.checkpoint_freq, previous.get("checkpoint_freq")),
+        eval_episodes=own(config.eval_episodes, evaluation.get("episodes")),
+        mcts_simulations=own(config.mcts_simulations, mcts.get("n_simulations")),
     )
 
 
@@ -284,10 +294,18 @@ def _use_tensorboard(requested: bool | None) -> bool:
 
 # ---------------------------------------------------------------------------------- the record
 def _record(config: RunConfig, env_id: str, spec_name: str, hyperparameters: dict[str, Any]) -> dict[str, Any]:
-    """``run.json``'s contents for ``config``: the configuration, versions, code and machine."""
+    """``run.json``'s contents for ``config``: the configuration, versions, code and machine.
+
+    The evaluation is recorded as it runs: the budget and task length a config leaves to the env
+    (``None``) are the env's numbers, so a results folder always says what its evaluations cost.
+    """
     adversary_kwargs = {}
     if "mcts" in config.eval_adversaries:
-        adversary_kwargs["mcts"] = {"n_simulations": config.mcts_simulations, "n_parallel": config.mcts_parallel}
+        simulations = config.mcts_simulations
+        adversary_kwargs["mcts"] = {
+            "n_simulations": default_mcts_simulations(env_id) if simulations is None else simulations,
+            "n_parallel": config.mcts_parallel,
+        }
     return {
         "env": config.env,
         "env_id": env_id,
@@ -302,7 +320,7 @@ def _record(config: RunConfig, env_id: str, spec_name: str, hyperparameters: dic
         "machine": _machine(),
         "eval": {
             "freq": config.resolved_eval_freq,
-            "episodes": config.eval_episodes,
+            "episodes": default_evaluation_episodes(env_id) if config.eval_episodes is None else config.eval_episodes,
             "length": config.eval_length or default_task_length(env_id),
             "adversaries": list(config.eval_adversaries),
             "seed": config.eval_seed,

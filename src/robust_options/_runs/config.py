@@ -27,9 +27,9 @@ ADVERSARIES = ("random", "mcts", "exhaustive")
 # The RunConfig fields that are counts, in the order they are checked, with their limits.
 _COUNTS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("steps", {"maximum": MAX_STEPS}),
-    ("eval_episodes", {}),
+    ("eval_episodes", {"allow_none": True}),
     ("eval_length", {"allow_none": True}),
-    ("mcts_simulations", {}),
+    ("mcts_simulations", {"allow_none": True}),
     ("mcts_parallel", {}),
     ("threads", {"allow_none": True}),
     ("eval_freq", {"minimum": 0, "allow_none": True}),
@@ -59,9 +59,12 @@ class RunConfig:
         hyperparameters: overrides of the registry's defaults for the env.
         eval_freq: evaluate every this many env steps (``None``: ``steps // 20``; 0: never).
         eval_episodes, eval_length, eval_adversaries, eval_seed: the periodic evaluation
-            (``eval_length`` ``None``: the paper's for the env).
-        mcts_simulations, mcts_parallel: the MCTS adversary's budget and batch (16 simulations at once by
-            default: an evaluation of 100 Rooms tasks took 1.7 s against 8.6 s one at a time).
+            (``eval_episodes`` ``None``: the env's, 100 on Rooms; ``eval_length`` ``None``: the
+            paper's for the env). ``run.json`` records the numbers they resolved to.
+        mcts_simulations, mcts_parallel: the MCTS adversary's budget (``None``: the env's, 1000 on
+            Rooms) and batch (16 simulations at once by default: an evaluation of 100 Rooms tasks
+            took 1.7 s against 8.6 s one at a time). The env's budgets are its registry entry's
+            (:class:`~robust_options.envs.EnvInfo`); a resume that leaves them ``None`` keeps the run's.
         checkpoint_freq: checkpoint every this many env steps (``None``: ``steps // 10``; 0: never).
         threads: torch threads (``None``: every CPU this process may use,
             :func:`robust_options.algos.default_threads`).
@@ -80,11 +83,11 @@ class RunConfig:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     hyperparameters: dict[str, Any] = field(default_factory=dict)
     eval_freq: int | None = None
-    eval_episodes: int = 100
+    eval_episodes: int | None = None
     eval_length: int | None = None
     eval_adversaries: list[str] = field(default_factory=lambda: ["random", "mcts"])
     eval_seed: int = 0
-    mcts_simulations: int = 1000
+    mcts_simulations: int | None = None
     mcts_parallel: int = 16
     checkpoint_freq: int | None = None
     threads: int | None = None

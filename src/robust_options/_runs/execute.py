@@ -119,7 +119,7 @@ def _callbacks(
             eval_freq=run["eval"]["freq"],
             length=run["eval"]["length"],
             adversaries=list(config.eval_adversaries),
-            n_episodes=config.eval_episodes,
+            n_episodes=run["eval"]["episodes"],
             seed=config.eval_seed,
             csv_path=folder.path / "eval.csv",
             adversary_kwargs=run["eval"]["adversary_kwargs"],

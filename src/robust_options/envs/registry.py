@@ -1,11 +1,12 @@
 """One table of per-env facts: each multi-task env is one :class:`EnvInfo`, read by everything else.
 
 An :class:`EnvInfo` holds what the library knows about one env id: its entry point, the CLI's
-short name, the paper's evaluation task length, the per-episode step cap of training episodes, and
-the paper's hyperparameters per algorithm family. Gymnasium registration, the CLI
-(``SHORT_ENV_NAMES``), evaluation (``DEFAULT_TASK_LENGTHS``) and the algorithms' default tables
-(``PAPER_HYPERPARAMETERS``, the SAC baseline's) are views of this table, so adding an env is one
-entry. A user's own env registers the same way::
+short name, the paper's evaluation task length, the evaluation budget (episodes per evaluation,
+MCTS simulations), the per-episode step cap of training episodes, and the paper's hyperparameters
+per algorithm family. Gymnasium registration, the CLI (``SHORT_ENV_NAMES``), evaluation
+(``DEFAULT_TASK_LENGTHS``, ``default_evaluation_episodes``, ``default_mcts_simulations``) and the
+algorithms' default tables (``PAPER_HYPERPARAMETERS``, the SAC baseline's) are views of this table,
+so adding an env is one entry. A user's own env registers the same way::
 
     from robust_options.envs import EnvInfo, register_multitask_env
 
@@ -76,6 +77,13 @@ class EnvInfo:
         short_name: the CLI's name for it (lower case, e.g. ``"rooms"``), or ``None``.
         evaluation_task_length: the number of subtasks an evaluation task has by default (the paper:
             5 for Rooms, 25 for F1/10th; Section 5, "Evaluation").
+        evaluation_episodes: the episodes of an evaluation by default (random: in all; exhaustive:
+            per task; MCTS: on the task it found). The paper's 100 (Section 5, "Evaluation");
+            smaller where one episode is slow (the MuJoCo envs), so that the periodic evaluation
+            during training stays affordable.
+        mcts_simulations: the MCTS adversary's search budget by default, in simulations (one
+            episode each). The paper's 1000 (keyshor/rosac, ``hybrid_gym/eval.py``); smaller on the
+            MuJoCo envs, as ``evaluation_episodes``.
         max_episode_steps: the per-episode step cap of an env made by ``gymnasium.make(id)`` (the
             training cap; ``None``: no cap). It replaces the constructor's default.
         hyperparameters: algorithm family -> the paper's settings on this env. ``"rosac"`` (read by
@@ -91,6 +99,8 @@ class EnvInfo:
     entry_point: str | Callable[..., gym.Env]
     short_name: str | None = None
     evaluation_task_length: int = 5
+    evaluation_episodes: int = 100
+    mcts_simulations: int = 1000
     max_episode_steps: int | None = None
     hyperparameters: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     kwargs: Mapping[str, Any] = field(default_factory=dict)
@@ -111,6 +121,8 @@ class EnvInfo:
                 f"short_name must be a lower-case name such as 'rooms' (letters, digits, _), got {self.short_name!r}"
             )
         positive_int(self.evaluation_task_length, "evaluation_task_length")
+        positive_int(self.evaluation_episodes, "evaluation_episodes")
+        positive_int(self.mcts_simulations, "mcts_simulations")
         positive_int(self.max_episode_steps, "max_episode_steps", allow_none=True)
         families = _frozen(self.hyperparameters, "hyperparameters")
         frozen = {family: _frozen(values, f"hyperparameters[{family!r}]") for family, values in families.items()}
@@ -458,6 +470,17 @@ BUILTIN_ENVS: tuple[EnvInfo, ...] = (
         entry_point="robust_options.envs.ant_rooms:AntRoomsEnv",
         short_name="ant_rooms",
         evaluation_task_length=5,  # the authors' test/ant_rooms/masac.py and cegrl.py: MAX_JUMPS = 5
+        # Its evaluation budget is smaller than the paper's 100 episodes and 1,000 simulations, which
+        # would cost up to about 16 minutes of a core per periodic evaluation: about a minute here.
+        # benchmarks/bench_eval_budget.py (results/eval_budget/), CPU seconds of one process on one
+        # torch thread, an untrained ROSAC with the (256, 256) networks below, a 2-core AMD EPYC shared
+        # with two training runs (repeats varied by up to 1.7x with the load): an untrained episode
+        # 0.17 s (500 steps: its first subtask times out); an episode as long as a task can be
+        # (5 x 500 steps) 0.70-0.96 s in a batch, 1.1-1.4 s alone; an MCTS simulation 0.16 s per
+        # 500 steps, 16 at a time. One periodic evaluation at this budget (random, then MCTS 16 at a
+        # time): 7.7 s with the untrained policy, 38-63 s with every episode as long as a task can be.
+        evaluation_episodes=20,
+        mcts_simulations=20,
         max_episode_steps=3000,  # masac.py's episode length (its 500 steps per subtask are the env's default)
         # The authors' SAC settings for Ant-Rooms (test/ant_rooms/masac.py, cegrl.py: hidden (256, 256),
         # lr 3e-4, alpha 0.1, batch 256, start_steps 10,000, gamma 0.99, polyak 0.995); the SAC
@@ -483,6 +506,17 @@ BUILTIN_ENVS: tuple[EnvInfo, ...] = (
         entry_point="robust_options.envs.pick_place:PickPlaceEnv",
         short_name="pick_place",
         evaluation_task_length=20,  # the authors' test/pick_place/cegrl.py: MAX_JUMPS = 20
+        # Its evaluation budget is smaller than the paper's (up to about half an hour of a core per
+        # periodic evaluation at 100 episodes and 1,000 simulations), as for Ant-Rooms: about a minute.
+        # Measured the same way (benchmarks/bench_eval_budget.py), with the (1024, 1024, 1024)
+        # networks below: an untrained episode 0.06 s in a batch (20 steps: its first subtask times
+        # out); an episode as long as a task can be (20 x 20 steps) 0.97-1.7 s in a batch, 4.4-4.9 s
+        # alone (the networks on one row); an MCTS simulation 0.08 s per 20 steps 16 at a time, 0.26 s
+        # alone. One periodic evaluation at this budget (random, then MCTS 16 at a time): 2.7 s with
+        # the untrained policy, 50-54 s with every episode as long as a task can be (76 s with 20
+        # simulations). Sequential MCTS (mcts_parallel=1, a spec's default) searches 3-4 times slower.
+        evaluation_episodes=10,
+        mcts_simulations=16,
         max_episode_steps=400,  # 20 subtasks of 20 steps (cegrl.py's max_ep_len)
         # The authors train pick_place per mode with SAC only (test/pick_place/cegrl.py: lr 1e-3,
         # alpha 0.1, batch 256, gamma 0.95, 10,000 start steps, (1024, 1024, 1024) networks), never

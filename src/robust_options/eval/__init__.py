@@ -25,7 +25,14 @@ from robust_options.eval.adversaries import (
     count_tasks,
     enumerate_tasks,
 )
-from robust_options.eval.evaluate import DEFAULT_TASK_LENGTHS, EvaluationResult, default_task_length, evaluate
+from robust_options.eval.evaluate import (
+    DEFAULT_TASK_LENGTHS,
+    EvaluationResult,
+    default_evaluation_episodes,
+    default_mcts_simulations,
+    default_task_length,
+    evaluate,
+)
 from robust_options.eval.rollouts import EnvPool, EpisodeOutcome, EpisodeRequest, run_episodes
 from robust_options.eval.stats import iqm_interval, wilson_interval
 
@@ -44,6 +51,8 @@ __all__ = [
     "RandomAdversary",
     "RobustEvalCallback",
     "count_tasks",
+    "default_evaluation_episodes",
+    "default_mcts_simulations",
     "default_task_length",
     "enumerate_tasks",
     "evaluate",

@@ -43,7 +43,12 @@ from robust_options._io import save_model_atomic, write_csv_atomic, write_json_a
 from robust_options._validation import positive_int
 from robust_options.envs.core import Adversary
 from robust_options.eval.adversaries import ExhaustiveAdversary, MCTSAdversary
-from robust_options.eval.evaluate import EvaluationResult, default_task_length, evaluate
+from robust_options.eval.evaluate import (
+    EvaluationResult,
+    default_evaluation_episodes,
+    default_task_length,
+    evaluate,
+)
 from robust_options.eval.rollouts import EnvPool
 
 __all__ = ["RobustEvalCallback", "worst_case_score"]
@@ -80,14 +85,17 @@ class RobustEvalCallback(BaseCallback):
         length: subtasks per evaluation task (default: the paper's for the env, 5 for Rooms).
         adversaries: names (``"random"``, ``"mcts"``, ``"exhaustive"``) or adversary objects; a
             mapping gives each its column prefix. Default: random and MCTS, as in the paper.
-        n_episodes: episodes per evaluation (per task for exhaustive; paper: 100).
+        n_episodes: episodes per evaluation (per task for exhaustive). ``None``: the env's
+            (:func:`~robust_options.eval.default_evaluation_episodes`: the paper's 100 on Rooms and
+            F1/10th, fewer on the MuJoCo envs).
         seed: evaluation seed, the same at every evaluation (common random numbers across the
             learning curve).
         csv_path: the CSV file (``None``: no file, rows are kept in :attr:`rows` only).
         deterministic: deterministic actions (the default) or sampled ones.
         env_kwargs: constructor kwargs when ``eval_env`` is an id.
         adversary_kwargs: per adversary name, its constructor kwargs, e.g.
-            ``{"mcts": {"n_simulations": 1000}}``.
+            ``{"mcts": {"n_simulations": 1000}}``. MCTS without ``n_simulations`` searches with the
+            env's budget (:func:`~robust_options.eval.default_mcts_simulations`: 1000 on Rooms).
         batch_size: env copies stepped in lockstep.
         evaluate_at_start: also evaluate when training starts (a row at the starting step).
         evaluate_at_end: also evaluate when training ends, unless a row at that step exists.
@@ -112,7 +120,7 @@ class RobustEvalCallback(BaseCallback):
         eval_freq: int,
         length: int | None = None,
         adversaries: Sequence[str | Adversary] | Mapping[str, str | Adversary] = ("random", "mcts"),
-        n_episodes: int = 100,
+        n_episodes: int | None = None,
         seed: int = 0,
         csv_path: str | Path | None = None,
         deterministic: bool = True,
@@ -128,9 +136,8 @@ class RobustEvalCallback(BaseCallback):
     ) -> None:
         super().__init__(verbose=verbose)
         positive_int(eval_freq, "eval_freq")  # env steps
-        positive_int(n_episodes, "n_episodes")
+        positive_int(n_episodes, "n_episodes", allow_none=True)
         self.eval_freq = eval_freq
-        self.n_episodes = n_episodes
         self.seed = int(seed)
         self.deterministic = bool(deterministic)
         self.batch_size = int(batch_size)
@@ -146,6 +153,8 @@ class RobustEvalCallback(BaseCallback):
             length = default_task_length(self.pool.env_id)
         positive_int(length, "length")
         self.length = length
+        #: the episodes of each evaluation: ``n_episodes``, or the env's where it was left out.
+        self.n_episodes = default_evaluation_episodes(self.pool.env_id) if n_episodes is None else n_episodes
         self.rows: list[dict[str, Any]] = []
         self.results: list[tuple[int, dict[str, EvaluationResult]]] = []
         self._next_evaluation = eval_freq

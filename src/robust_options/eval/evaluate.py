@@ -32,7 +32,7 @@ import sys
 import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -56,7 +56,14 @@ from robust_options.eval.adversaries import (
 from robust_options.eval.rollouts import EnvPool, EpisodeOutcome, EpisodeRequest, check_policy, run_episodes
 from robust_options.eval.stats import wilson_interval
 
-__all__ = ["DEFAULT_TASK_LENGTHS", "EvaluationResult", "default_task_length", "evaluate"]
+__all__ = [
+    "DEFAULT_TASK_LENGTHS",
+    "EvaluationResult",
+    "default_evaluation_episodes",
+    "default_mcts_simulations",
+    "default_task_length",
+    "evaluate",
+]
 
 # The paper's evaluation task lengths (Section 5, "Evaluation"), a view of the env table (envs/registry.py).
 DEFAULT_TASK_LENGTHS: Mapping[str, int] = EnvTable(lambda info: info.evaluation_task_length)
@@ -66,6 +73,20 @@ def default_task_length(env_id: str | None) -> int:
     """The paper's evaluation task length for ``env_id`` (5 for an env it does not know)."""
     info = get_env_info(env_id)
     return 5 if info is None else info.evaluation_task_length
+
+
+def default_evaluation_episodes(env_id: str | None) -> int:
+    """The episodes of an evaluation on ``env_id`` by default: its registry entry's
+    ``evaluation_episodes`` (the paper's 100 on Rooms and F1/10th; 100 for an env it does not know)."""
+    info = get_env_info(env_id)
+    return 100 if info is None else info.evaluation_episodes
+
+
+def default_mcts_simulations(env_id: str | None) -> int:
+    """The MCTS adversary's search budget on ``env_id`` by default: its registry entry's
+    ``mcts_simulations`` (the paper's 1000 on Rooms and F1/10th; 1000 for an env it does not know)."""
+    info = get_env_info(env_id)
+    return 1000 if info is None else info.mcts_simulations
 
 
 @dataclass
@@ -270,7 +291,7 @@ def evaluate(
     adversary: str | Adversary | MCTSAdversary | ExhaustiveAdversary = "random",
     *,
     length: int,
-    n_episodes: int = 100,
+    n_episodes: int | None = None,
     seed: int = 0,
     deterministic: bool = True,
     env_kwargs: Mapping[str, Any] | None = None,
@@ -293,12 +314,16 @@ def evaluate(
             ``set_adversary``).
         length: subtasks per task (paper: 5 on Rooms, 25 on F1/10th).
         n_episodes: episodes per evaluated task (random: in all; exhaustive: per task; MCTS: on
-            the task it found, after the search).
+            the task it found, after the search). ``None``: the env's
+            (:func:`default_evaluation_episodes`: 100 on Rooms, fewer on the MuJoCo envs; 100
+            where the env's id is not known).
         seed: fixes every episode's start state and every random choice.
         deterministic: passed to ``predict`` (``False``: sampled actions, seeded through torch).
         env_kwargs: constructor kwargs when ``env`` is an id.
         adversary_kwargs: constructor kwargs when ``adversary`` is a name, e.g.
-            ``{"n_simulations": 1000, "c": 1.414}`` for MCTS or ``{"max_tasks": 10_000}``.
+            ``{"n_simulations": 1000, "c": 1.414}`` for MCTS or ``{"max_tasks": 10_000}``. ``"mcts"``
+            without ``n_simulations`` searches with the env's budget
+            (:func:`default_mcts_simulations`: 1000 on Rooms, fewer on the MuJoCo envs).
         batch_size: env copies stepped in lockstep (one ``predict`` call per step for all).
         progress_bar: show a progress bar (tqdm's rich bar, the one SB3's ``learn(progress_bar=True)`` shows).
         lift_episode_cap: remove the env's per-episode step cap (kept when the env has no
@@ -319,13 +344,19 @@ def evaluate(
     started = time.perf_counter()
     check_policy(policy)
     length = _check_length(length)
-    n_episodes = positive_int(n_episodes, "n_episodes")
+    n_episodes = positive_int(n_episodes, "n_episodes", allow_none=True)
     batch_size = positive_int(batch_size, "batch_size")
     torch_threads = positive_int(torch_threads, "torch_threads", allow_none=True)
     seed = non_negative_int(seed, "seed")
-    name, adversary = _resolve_adversary(adversary, adversary_kwargs)
+    name, resolved = _resolve_adversary(adversary, adversary_kwargs)
     owns_pool = not isinstance(env, EnvPool)
     pool, policy = _evaluation_pool(policy, env, env_kwargs, lift_episode_cap, wrapper)
+    # The budget a caller leaves out is the env's (the registry's), known once the pool names the env.
+    if n_episodes is None:
+        n_episodes = default_evaluation_episodes(pool.env_id)
+    if isinstance(adversary, str) and name == "mcts" and "n_simulations" not in (adversary_kwargs or {}):
+        resolved = replace(resolved, n_simulations=default_mcts_simulations(pool.env_id))
+    adversary = resolved
     multitask = pool.multitask
     tasks = None
     if isinstance(adversary, ExhaustiveAdversary):

@@ -14,6 +14,8 @@ and how the runs are evaluated and summarised. The shipped specs (``rooms``, ``f
     [evaluation]                   # RobustEvalCallback's settings, the same for every method
     freq = 20_000
     adversaries = ["random", "mcts"]
+    # episodes, mcts_simulations, length: left out, the env's (its registry entry: 100, 1000 and
+    # 5 on Rooms)
 
     [summary]
     budgets = [100_000, 500_000]   # summary.md reports every metric at these steps and at the end
@@ -49,6 +51,7 @@ else:  # pragma: no cover - exercised on Python 3.10 only
 
 from robust_options._validation import MAX_SEEDS, MAX_STEPS
 from robust_options.envs.registry import resolve_env_id
+from robust_options.eval.evaluate import default_evaluation_episodes, default_mcts_simulations
 
 __all__ = [
     "ADVERSARIES",
@@ -82,21 +85,27 @@ class EvaluationSpec:
 
     Attributes:
         freq: evaluate every this many env steps (scaled by ``--scale``).
-        episodes: episodes per evaluation and adversary (paper: 100).
+        episodes: episodes per evaluation and adversary (``None``: the env's, the paper's 100 on
+            Rooms and F1/10th; :func:`~robust_options.eval.default_evaluation_episodes`).
         length: subtasks per evaluation task (``None``: the paper's for the env).
         adversaries: ``random``, ``mcts`` and/or ``exhaustive`` (paper: random and MCTS).
         seed: the evaluation seed, the same at every evaluation of every run.
-        mcts_simulations, mcts_parallel: the MCTS adversary's budget and batch.
+        mcts_simulations, mcts_parallel: the MCTS adversary's budget (``None``: the env's, the
+            paper's 1000 on Rooms and F1/10th; :func:`~robust_options.eval.default_mcts_simulations`)
+            and batch.
         checkpoint_freq: save a checkpoint every this many env steps (``None``: the run layer's
             default; scaled by ``--scale``).
+
+    :func:`load_spec` fills in the env's budget where the spec file leaves it out, so a loaded
+    spec's ``episodes`` and ``mcts_simulations`` are the numbers its runs evaluate with.
     """
 
     freq: int = 10_000
-    episodes: int = 100
+    episodes: int | None = None
     length: int | None = None
     adversaries: tuple[str, ...] = ("random", "mcts")
     seed: int = 0
-    mcts_simulations: int = 1000
+    mcts_simulations: int | None = None
     mcts_parallel: int = 1
     checkpoint_freq: int | None = None
 
@@ -344,11 +353,11 @@ def _parse(data: dict[str, Any], lines: dict[tuple[str, ...], int], path: Path) 
         evaluation_table.fail(("adversaries",), "evaluation.adversaries must name distinct adversaries")
     evaluation = EvaluationSpec(
         freq=evaluation_table.integer("freq", defaults.freq),
-        episodes=evaluation_table.integer("episodes", defaults.episodes),
+        episodes=evaluation_table.integer("episodes", default_evaluation_episodes(env_id)),
         length=evaluation_table.integer("length", defaults.length),
         adversaries=adversaries,
         seed=evaluation_table.integer("seed", defaults.seed, minimum=0),
-        mcts_simulations=evaluation_table.integer("mcts_simulations", defaults.mcts_simulations),
+        mcts_simulations=evaluation_table.integer("mcts_simulations", default_mcts_simulations(env_id)),
         mcts_parallel=evaluation_table.integer("mcts_parallel", defaults.mcts_parallel),
         checkpoint_freq=evaluation_table.integer("checkpoint_freq", defaults.checkpoint_freq, minimum=0),
     )

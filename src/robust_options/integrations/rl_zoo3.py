@@ -34,7 +34,8 @@ scripts ``record_video``, ``record_training`` and ``push_to_hub``)::
 Its own options (taken out before rl-zoo3 parses the rest): ``--robust-adversary {mcts,exhaustive}``,
 ``--robust-length N`` (subtasks per evaluation task; default the paper's for the env),
 ``--robust-seed S`` (the evaluation seed, the same at every evaluation), ``--mcts-simulations N``
-and ``--exhaustive-max-tasks N``.
+(default the env's, :func:`robust_options.eval.default_mcts_simulations`: 1000 on Rooms) and
+``--exhaustive-max-tasks N``.
 """
 
 from __future__ import annotations
@@ -95,7 +96,8 @@ class RobustObjective:
         adversary: ``"mcts"`` or ``"exhaustive"``.
         length: subtasks per evaluation task (``None``: the paper's for the env).
         seed: evaluation seed, the same at every evaluation (common random numbers across trials).
-        adversary_kwargs: the adversary's constructor kwargs, e.g. ``{"n_simulations": 1000}``.
+        adversary_kwargs: the adversary's constructor kwargs, e.g. ``{"n_simulations": 1000}``
+            (MCTS without ``n_simulations``: the env's budget, 1000 on Rooms).
     """
 
     adversary: str = "mcts"
@@ -392,7 +394,12 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--robust-adversary", choices=["mcts", "exhaustive"], default="mcts")
     parser.add_argument("--robust-length", type=int, default=None, help="subtasks per evaluation task")
     parser.add_argument("--robust-seed", type=int, default=0, help="evaluation seed")
-    parser.add_argument("--mcts-simulations", type=int, default=None, help="MCTS simulations per evaluation")
+    parser.add_argument(
+        "--mcts-simulations",
+        type=int,
+        default=None,
+        help="MCTS simulations per evaluation (default: the env's, 1000 on Rooms)",
+    )
     parser.add_argument("--exhaustive-max-tasks", type=int, default=None, help="refuse larger task spaces")
     return parser
 
