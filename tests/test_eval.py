@@ -172,7 +172,12 @@ def test_count_tasks_matches_enumeration():
     assert count_tasks(np.ones((3, 3), bool), 40) == 3**40  # exact, no overflow
 
 
-def test_exhaustive_refuses_a_too_large_task_space_before_running():
+def test_exhaustive_refuses_a_too_large_task_space_before_running(monkeypatch):
+    from robust_options.eval.rollouts import EnvPool
+
+    closed = []
+    original = EnvPool.close
+    monkeypatch.setattr(EnvPool, "close", lambda pool: (closed.append(pool), original(pool))[1])
     policy = WaypointPolicy()
     with pytest.raises(ValueError, match="exceed max_tasks"):
         evaluate(policy, ENV_ID, "exhaustive", length=12, n_episodes=1, progress_bar=False)
@@ -183,6 +188,7 @@ def test_exhaustive_refuses_a_too_large_task_space_before_running():
             policy, ENV_ID, "exhaustive", length=3, n_episodes=1, adversary_kwargs={"max_tasks": 10}, progress_bar=False
         )
     assert policy.calls == 0
+    assert len(closed) == 3  # every pool the refused evaluations built was closed again
 
 
 # ------------------------------------------------------------------------------- random

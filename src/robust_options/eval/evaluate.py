@@ -351,32 +351,32 @@ def evaluate(
     name, resolved = _resolve_adversary(adversary, adversary_kwargs)
     owns_pool = not isinstance(env, EnvPool)
     pool, policy = _evaluation_pool(policy, env, env_kwargs, lift_episode_cap, wrapper)
-    # The budget a caller leaves out is the env's (the registry's), known once the pool names the env.
-    if n_episodes is None:
-        n_episodes = default_evaluation_episodes(pool.env_id)
-    if isinstance(adversary, str) and name == "mcts" and "n_simulations" not in (adversary_kwargs or {}):
-        resolved = replace(resolved, n_simulations=default_mcts_simulations(pool.env_id))
-    adversary = resolved
-    multitask = pool.multitask
-    tasks = None
-    if isinstance(adversary, ExhaustiveAdversary):
-        # Refuse a too-large task space before any episode is run.
-        tasks = adversary.tasks(multitask.successors, length, multitask.initial_subtask)
-    search_sequence, eval_sequence = np.random.SeedSequence(seed).spawn(2)
-    job = _EvalJob(
-        policy=policy,
-        pool=pool,
-        name=name,
-        subtasks=tuple(multitask.subtasks),
-        length=length,
-        n_episodes=n_episodes,
-        deterministic=bool(deterministic),
-        batch_size=batch_size,
-        progress_bar=progress_bar,
-        search_sequence=search_sequence,
-        eval_sequence=eval_sequence,
-    )
-    try:
+    try:  # a pool built here is closed whatever is refused below (a too-large task space included)
+        # The budget a caller leaves out is the env's (the registry's), known once the pool names the env.
+        if n_episodes is None:
+            n_episodes = default_evaluation_episodes(pool.env_id)
+        if isinstance(adversary, str) and name == "mcts" and "n_simulations" not in (adversary_kwargs or {}):
+            resolved = replace(resolved, n_simulations=default_mcts_simulations(pool.env_id))
+        adversary = resolved
+        multitask = pool.multitask
+        tasks = None
+        if isinstance(adversary, ExhaustiveAdversary):
+            # Refuse a too-large task space before any episode is run.
+            tasks = adversary.tasks(multitask.successors, length, multitask.initial_subtask)
+        search_sequence, eval_sequence = np.random.SeedSequence(seed).spawn(2)
+        job = _EvalJob(
+            policy=policy,
+            pool=pool,
+            name=name,
+            subtasks=tuple(multitask.subtasks),
+            length=length,
+            n_episodes=n_episodes,
+            deterministic=bool(deterministic),
+            batch_size=batch_size,
+            progress_bar=progress_bar,
+            search_sequence=search_sequence,
+            eval_sequence=eval_sequence,
+        )
         with _torch_settings(seed, not deterministic, torch_threads):
             tally, fields = _play(job, adversary, tasks)
     finally:
