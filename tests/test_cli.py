@@ -17,6 +17,7 @@ import robust_options
 from cli_runner import run_cli
 from robust_options.algos.registry import ALGORITHMS, AlgorithmSpec
 from robust_options.cli import SHORT_ENV_NAMES, main, parse_assignment
+from robust_options.envs.registry import get_env_info
 
 TINY_SAC = [
     "--set",
@@ -56,6 +57,15 @@ def test_list_shows_the_registry_and_envs(capsys):
     rows = [line for line in out.splitlines() if line.startswith("  ")]
     second_column = {re.match(r"  \S+ +", line).end() for line in rows}
     assert len(second_column) == 1, second_column
+    # each env's row names its evaluation defaults, the registry's (Ant-Rooms' smaller budget included)
+    for short, env_id in SHORT_ENV_NAMES.items():
+        info = get_env_info(env_id)
+        row = next(line for line in rows if line.split()[:2] == [short, env_id])
+        expected = (
+            f"{info.evaluation_task_length} subtasks, {info.evaluation_episodes} episodes, "
+            f"{info.mcts_simulations} simulations"
+        )
+        assert expected in re.sub(r" +", " ", row), row
 
 
 def test_parse_assignment():

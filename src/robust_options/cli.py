@@ -408,10 +408,20 @@ def _list(args: argparse.Namespace) -> int:
     print("algorithms:")
     for name, spec in algorithms:
         print(f"  {name:<{width}} {spec.description}")
-    print("environments:")
+    from robust_options.envs.registry import get_env_info
+
+    print("environments (an evaluation's defaults: subtasks per task, episodes, MCTS simulations):")
+    id_width = max(len(env_id) for env_id in SHORT_ENV_NAMES.values())
     for short, env_id in SHORT_ENV_NAMES.items():
+        info = get_env_info(env_id)
         state = "" if env_id in gym.registry else "  (not registered)"
-        print(f"  {short:<{width}} {env_id}{state}")
+        budget = (
+            ""
+            if info is None
+            else f" {info.evaluation_task_length:>2} subtasks, {info.evaluation_episodes:>3} episodes, "
+            f"{info.mcts_simulations:>4} simulations  {info.description}"
+        )
+        print(f"  {short:<{width}} {env_id:<{id_width}}{budget}{state}".rstrip())
     return 0
 
 
