@@ -15,6 +15,8 @@ import numpy as np
 import pytest
 
 from robust_options import runs as run_layer
+from robust_options.envs.registry import SHORT_ENV_NAMES, get_env_info, resolve_env_id
+from robust_options.eval import default_task_length
 from robust_options.experiments import (
     EXPERIMENTS,
     SpecError,
@@ -159,6 +161,23 @@ def test_key_lines_follow_tables_dotted_and_inline_keys():
 
 
 # ---------------------------------------------------------------------------------- planning
+@pytest.mark.parametrize("short", sorted(SHORT_ENV_NAMES))
+def test_a_spec_takes_every_registered_env_with_its_evaluation_defaults(tmp_path, short):
+    """Issue 31's suite in ``reproduce``: each env by its short name, the evaluation budget left to
+    the env's registry entry (Ant-Rooms' and pick-and-place's smaller ones included)."""
+    text = TINY.replace('env = "rooms"', f'env = "{short}"').replace("episodes = 2\n", "")
+    text = text.replace("length = 2\n", "").replace("mcts_simulations = 4\n", "")
+    spec = load_spec(write_spec(tmp_path, text))
+    info = get_env_info(SHORT_ENV_NAMES[short])
+    for run in plan(spec, tmp_path, seeds=1, methods=["rosac"]):
+        assert resolve_env_id(run.config["env"]) == info.id
+        assert (run.config["eval_episodes"], run.config["mcts_simulations"]) == (
+            info.evaluation_episodes,
+            info.mcts_simulations,
+        )
+        assert default_task_length(info.id) == info.evaluation_task_length and run.config["eval_length"] is None
+
+
 def test_scale_scales_the_budget_and_leaves_the_hyperparameters_as_they_are(tmp_path):
     spec = load_spec("rooms")
     for settings in ("library", "paper"):
