@@ -177,11 +177,12 @@ def markdown(result: dict[str, Any], command: str) -> str:
                 _cell(row["updates_per_step"]),
                 _cell(row["steps_per_s"], 0),
             ]
-            lines.append(f"| {method['label']} | {row['seed']} | " + " | ".join(cells) + " |")
+            lines.append(f"| `{row['method']}` | {row['seed']} | " + " | ".join(cells) + " |")
     lines += ["", "| method | seeds | reaching 0.9 | late mean (steps), mean ± std |", "|---|---|---|---|"]
-    for method in result["methods"].values():
+    for key, method in result["methods"].items():
         late = "-" if method["late_mean"] is None else f"{method['late_mean'][0]:.2f} ± {method['late_mean'][1]:.2f}"
-        lines.append(f"| {method['label']} | {len(method['seeds'])} | {method['seeds_reaching']} | {late} |")
+        name = f"`{key}`: {method['label']}"
+        lines.append(f"| {name} | {len(method['seeds'])} | {method['seeds_reaching']} | {late} |")
     return "\n".join(lines) + "\n"
 
 
