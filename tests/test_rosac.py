@@ -597,3 +597,21 @@ def test_policy_net_arch_says_what_was_built(net_arch, expected):
     assert model.policy.net_arch == (expected if expected is not None else {"pi": [8], "qf": [4]})
     widths = [layer.out_features for layer in model.policy.actor.latent.net if hasattr(layer, "out_features")]
     assert widths == (expected or [8])
+
+
+def test_a_log_std_floor_bounds_every_actor_s_noise_and_survives_save_load(tmp_path):
+    model = small_rosac(policy_kwargs=dict(net_arch=[16, 16], log_std_min=-2.0, target_actor=True))
+    plain = small_rosac()
+    features = model.policy.features(th.zeros(3, 4, 2))
+    for policy in (model.policy, plain.policy):
+        with th.no_grad():
+            policy.actor.log_std.bias.fill_(-10.0)  # a collapsed noise: every pre-squash log std at -10
+            policy.actor.log_std.weight.zero_()
+    assert th.all(model.policy.actor.distribution(features)[1] == -2.0)
+    assert th.all(plain.policy.actor.distribution(features)[1] == -10.0)  # SB3's floor, -20, does not bind
+    model.save(tmp_path / "model.zip")
+    loaded = ROSAC.load(tmp_path / "model.zip")
+    assert loaded.policy.actor.log_std_min == loaded.policy.actor_target.log_std_min == -2.0
+    for bad in (3.0, -25.0, float("nan")):
+        with pytest.raises(ValueError, match="log_std_min must"):
+            small_rosac(policy_kwargs=dict(net_arch=[16, 16], log_std_min=bad))

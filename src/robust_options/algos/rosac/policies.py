@@ -40,7 +40,15 @@ from stable_baselines3.common.preprocessing import get_flattened_obs_dim, prepro
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from robust_options._validation import boolean, layer_sizes, non_negative, positive, positive_int, probability
+from robust_options._validation import (
+    boolean,
+    finite_real,
+    layer_sizes,
+    non_negative,
+    positive,
+    positive_int,
+    probability,
+)
 from robust_options.algos.common import _fast
 from robust_options.algos.common._fast import fast_path_enabled
 from robust_options.algos.common.device import PRECISIONS, check_precision
@@ -133,6 +141,8 @@ class MultiTaskActor(BasePolicy):
         activation_fn: activation between layers.
         normalize_observations: normalise the (Box) inner observations by their running mean and
             variance (:class:`ObservationNormalizer`, ``observation_normalizer``) before any layer.
+        log_std_min: the floor of the pre-squash log standard deviation (SB3's -20 by default; a
+            higher floor keeps every option sampling some noise, e.g. -2: a standard deviation of 0.14).
     """
 
     observation_normalizer: ObservationNormalizer | None
@@ -144,9 +154,13 @@ class MultiTaskActor(BasePolicy):
         net_arch: list[int],
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_observations: bool = False,
+        log_std_min: float = LOG_STD_MIN,
     ) -> None:
         check_multitask_spaces(observation_space, action_space)
         super().__init__(observation_space, action_space, squash_output=True, normalize_images=False)
+        self.log_std_min = finite_real(log_std_min, "log_std_min")
+        if not LOG_STD_MIN <= self.log_std_min < LOG_STD_MAX:
+            raise ValueError(f"log_std_min must lie in [{LOG_STD_MIN}, {LOG_STD_MAX}), got {log_std_min!r}")
         self.net_arch = [int(size) for size in net_arch]
         self.activation_fn = activation_fn
         self.num_subtasks = int(cast(spaces.Discrete, observation_space["subtask"]).n)
@@ -172,6 +186,7 @@ class MultiTaskActor(BasePolicy):
             net_arch=self.net_arch,
             activation_fn=self.activation_fn,
             normalize_observations=self.normalize_observations,
+            log_std_min=self.log_std_min,
         )
         return data
 
@@ -206,7 +221,7 @@ class MultiTaskActor(BasePolicy):
         return self._heads(self.latent(features))
 
     def _heads(self, latent: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        return self.mu(latent), self.log_std(latent).clamp(LOG_STD_MIN, LOG_STD_MAX)
+        return self.mu(latent), self.log_std(latent).clamp(self.log_std_min, LOG_STD_MAX)
 
     def action_log_prob(
         self, features: th.Tensor, generator: th.Generator | None = None
@@ -333,6 +348,9 @@ class MultiTaskPolicy(BasePolicy):
             and so by the critics, which read the actor's features). ROSAC updates it from every
             observation it collects; candidates after a jump are normalised like any observation.
             The statistics are part of ``state_dict`` and so of the saved model.
+        log_std_min: the floor of every actor's pre-squash log standard deviation (SB3's -20: no
+            floor in practice). A higher floor keeps each option exploring where its noise would
+            otherwise collapse (docs/rosac.md, "Stability": the stalls of seed 3).
     """
 
     actor: MultiTaskActor
@@ -358,6 +376,7 @@ class MultiTaskPolicy(BasePolicy):
         deterministic_target_actor: bool = False,
         acting_actor_tau: float | None = None,
         normalize_observations: bool = False,
+        log_std_min: float = LOG_STD_MIN,
     ) -> None:
         check_multitask_spaces(observation_space, action_space)
         if use_sde:
@@ -388,8 +407,11 @@ class MultiTaskPolicy(BasePolicy):
         self._mode_applied: tuple[bool, str] | None = None
         self._flag_modules: tuple[nn.Module, ...] | None = None
         # Built in this order, which fixes the draws of the initial weights from torch's generator.
-        self.actor = MultiTaskActor(observation_space, action_space, pi, activation_fn, normalize_observations)
+        self.actor = MultiTaskActor(
+            observation_space, action_space, pi, activation_fn, normalize_observations, log_std_min
+        )
         self.normalize_observations = self.actor.normalize_observations
+        self.log_std_min = self.actor.log_std_min
         self._build_critics(qf)
         self._build_averaged_actors(observation_space, action_space, pi)
         self._build_optimizers(lr_schedule)
@@ -445,7 +467,12 @@ class MultiTaskPolicy(BasePolicy):
         self.actor_target = None
         if self.target_actor:
             self.actor_target = MultiTaskActor(
-                observation_space, action_space, hidden, self.activation_fn, self.normalize_observations
+                observation_space,
+                action_space,
+                hidden,
+                self.activation_fn,
+                self.normalize_observations,
+                self.log_std_min,
             )
             self.actor_target.load_state_dict(self.actor.state_dict())
         self.actor_acting = None
@@ -493,6 +520,7 @@ class MultiTaskPolicy(BasePolicy):
             deterministic_target_actor=self.deterministic_target_actor,
             acting_actor_tau=self.acting_actor_tau,
             normalize_observations=self.normalize_observations,
+            log_std_min=self.log_std_min,
         )
         return data
 
