@@ -14,7 +14,6 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-from stable_baselines3.common.callbacks import BaseCallback
 
 import robust_options  # noqa: F401  (registers the envs)
 from cli_runner import run_cli
@@ -31,6 +30,7 @@ from robust_options.eval import (
 )
 from robust_options.experiments import load_spec, plan
 from robust_options.runs import RunConfig, RunFolderError, train_run
+from run_helpers import InterruptAt
 
 ENV_ID = "BudgetRooms-v0"
 EPISODES, SIMULATIONS = 3, 5
@@ -191,17 +191,6 @@ def test_committed_run_folders_record_what_their_env_resolves_to_today():
             mcts_parallel=mcts.get("n_parallel", 16),
         )
         assert today == evaluation, path
-
-
-class InterruptAt(BaseCallback):
-    def __init__(self, steps: int) -> None:
-        super().__init__()
-        self.steps = steps
-
-    def _on_step(self) -> bool:
-        if self.num_timesteps == self.steps:
-            raise KeyboardInterrupt
-        return True
 
 
 def _config(out: Path, **changes) -> RunConfig:

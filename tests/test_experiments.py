@@ -30,6 +30,7 @@ from robust_options.experiments import (
 )
 from robust_options.experiments.aggregate import _figure_groups, metric_at, read_curve
 from robust_options.experiments.spec import _key_lines
+from run_helpers import InterruptAt
 
 TINY = """\
 [experiment]
@@ -583,28 +584,13 @@ def test_ray_backend_gives_the_process_backends_results(process_sweep):
             np.testing.assert_array_equal(expected[name], found[name], err_msg=name)
 
 
-class _InterruptAt:
-    """An SB3 callback that raises KeyboardInterrupt (a Ctrl-C) once training reaches ``steps``."""
-
-    def __new__(cls, steps: int):
-        from stable_baselines3.common.callbacks import BaseCallback
-
-        class Interrupt(BaseCallback):
-            def _on_step(self) -> bool:
-                if self.num_timesteps >= steps:
-                    raise KeyboardInterrupt
-                return True
-
-        return Interrupt()
-
-
 def test_an_interrupted_sweep_resumes_to_the_uninterrupted_result(process_sweep, tmp_path):
     spec, root, _, _ = process_sweep
     out = tmp_path / "sweep"
     run = plan(load_spec(spec), out, methods=["rosac"])[0]
     with pytest.raises(KeyboardInterrupt):
         run_layer.train_run(
-            run_layer.RunConfig(**{**run.config, "out": run.out}), callbacks=[_InterruptAt(150)], log=None
+            run_layer.RunConfig(**{**run.config, "out": run.out}), callbacks=[InterruptAt(150)], log=None
         )
     assert run_layer.run_status(run.out) == "interrupted" and run_layer.latest_checkpoint(run.out)[0] == 100
     result, _ = reproduce(spec, out, workers=2, echo=None)

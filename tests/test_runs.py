@@ -31,6 +31,7 @@ from robust_options.runs import (
     run_status,
     train_run,
 )
+from run_helpers import InterruptAt
 
 TINY = dict(learning_starts=50, batch_size=16, buffer_size=2000, policy_kwargs={"net_arch": [16, 16]})
 CLI = [sys.executable, "-m", "robust_options.cli"]
@@ -67,19 +68,6 @@ def parameters(out: Path, algo: str) -> dict[str, torch.Tensor]:
 
 def same_parameters(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool:
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-
-
-class InterruptAt(BaseCallback):
-    """Raise KeyboardInterrupt at an env step, as a Ctrl-C landing mid-step would (a hard stop)."""
-
-    def __init__(self, steps: int) -> None:
-        super().__init__()
-        self.steps = steps
-
-    def _on_step(self) -> bool:
-        if self.num_timesteps == self.steps:
-            raise KeyboardInterrupt
-        return True
 
 
 def cli_env() -> dict[str, str]:
